@@ -1,0 +1,388 @@
+"""Wire records: what agents say to each other, and what a session records.
+
+Every record is a small frozen dataclass with a schema version. The same bytes travel
+on Zenoh and are stored in MCAP (JSON, schema encoding ``jsonschema``), so a recorder
+writes what it receives without re-encoding it, and Foxglove opens the file.
+
+Times are integers in nanoseconds (``stamp_ns``): simulated time from the start of the
+run for ``corral sim`` and lockstep swarms, wall-clock UNIX time for realtime swarms.
+State vectors (``x``, ``eta``, ``v``, ``position``) are in the scenario's own units.
+
+Key expressions (and MCAP topics), under a swarm name ``<swarm>``::
+
+    corral/<swarm>/beacon/<id>      Beacon        follower's event-triggered observer state
+    corral/<swarm>/leader/<id>      LeaderState   leader's exosystem state, every tick
+    corral/<swarm>/telemetry/<id>   Telemetry     follower's x, u, eta, weights, every tick
+    corral/<swarm>/topology         TopologyEvent active graph, on every switch
+    corral/<swarm>/clock            ClockTick     lockstep ticks
+    corral/<swarm>/alive/<id>       (liveliness token, no payload)
+
+Decoding validates type, shape, finiteness and schema version, and raises
+:class:`WireError`; callers on a control loop count and drop, they never re-raise.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from dataclasses import asdict, dataclass
+from typing import Any, ClassVar, Final
+
+from agent.errors import WireError
+
+__all__ = [
+    "MAX_PAYLOAD_BYTES",
+    "SCHEMA_VERSION",
+    "Beacon",
+    "ClockTick",
+    "LeaderState",
+    "Record",
+    "Telemetry",
+    "TopologyEvent",
+    "decode",
+    "json_schema",
+    "key",
+    "parse_key",
+]
+
+SCHEMA_VERSION: Final = 1
+MAX_PAYLOAD_BYTES: Final = 64 * 1024
+_ID_RE: Final = re.compile(r"^[A-Za-z][A-Za-z0-9_\-]{0,63}$")
+TRIGGER_REASONS: Final = ("initial", "event", "periodic", "heartbeat")
+
+
+def _vec(value: Any, field: str, dim: int | None) -> tuple[float, ...]:
+    if not isinstance(value, list | tuple):
+        raise WireError(f"{field}: expected a list of numbers, found {type(value).__name__}")
+    out = []
+    for item in value:
+        if isinstance(item, bool) or not isinstance(item, int | float):
+            raise WireError(f"{field}: expected numbers, found {type(item).__name__}")
+        f = float(item)
+        if not math.isfinite(f):
+            raise WireError(f"{field}: non-finite entry {item!r}")
+        out.append(f)
+    if dim is not None and len(out) != dim:
+        raise WireError(f"{field}: expected {dim} entries, found {len(out)}")
+    return tuple(out)
+
+
+def _int(value: Any, field: str, minimum: int = 0) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise WireError(f"{field}: expected an integer, found {type(value).__name__}")
+    if value < minimum or value > 2**63 - 1:
+        raise WireError(f"{field}: {value} out of range")
+    return value
+
+
+def _ident(value: Any, field: str) -> str:
+    if not isinstance(value, str) or not _ID_RE.match(value):
+        raise WireError(f"{field}: expected an agent id, found {value!r}")
+    return value
+
+
+@dataclass(frozen=True, slots=True)
+class Beacon:
+    """A follower's broadcast of its observer state ``eta`` (event-triggered)."""
+
+    kind: ClassVar[str] = "beacon"
+    agent_id: str
+    seq: int
+    tick: int
+    stamp_ns: int
+    eta: tuple[float, ...]
+    position: tuple[float, ...]
+    reason: str
+    schema: int = SCHEMA_VERSION
+
+    @classmethod
+    def from_obj(cls, obj: dict[str, Any], dims: Dims | None = None) -> Beacon:
+        reason = obj.get("reason")
+        if reason not in TRIGGER_REASONS:
+            raise WireError(f"reason: expected one of {TRIGGER_REASONS}, found {reason!r}")
+        return cls(
+            agent_id=_ident(obj.get("agent_id"), "agent_id"),
+            seq=_int(obj.get("seq"), "seq"),
+            tick=_int(obj.get("tick"), "tick"),
+            stamp_ns=_int(obj.get("stamp_ns"), "stamp_ns"),
+            eta=_vec(obj.get("eta"), "eta", dims.eta if dims else None),
+            position=_vec(obj.get("position"), "position", dims.position if dims else None),
+            reason=reason,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class LeaderState:
+    """A leader's exosystem state ``v`` at ``stamp_ns`` (published every tick)."""
+
+    kind: ClassVar[str] = "leader"
+    agent_id: str
+    seq: int
+    tick: int
+    stamp_ns: int
+    v: tuple[float, ...]
+    position: tuple[float, ...]
+    schema: int = SCHEMA_VERSION
+
+    @classmethod
+    def from_obj(cls, obj: dict[str, Any], dims: Dims | None = None) -> LeaderState:
+        return cls(
+            agent_id=_ident(obj.get("agent_id"), "agent_id"),
+            seq=_int(obj.get("seq"), "seq"),
+            tick=_int(obj.get("tick"), "tick"),
+            stamp_ns=_int(obj.get("stamp_ns"), "stamp_ns"),
+            v=_vec(obj.get("v"), "v", dims.eta if dims else None),
+            position=_vec(obj.get("position"), "position", dims.position if dims else None),
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class Telemetry:
+    """A follower's state at the start of a control period and the input it applied.
+
+    ``x`` is the plant state at ``stamp_ns``, ``u`` the input held over the period that
+    starts there, ``eta`` the observer state at ``stamp_ns``, ``graph`` the name of the
+    graph the follower used for that period and ``weights`` the coupling weight of each
+    in-neighbour (sender id -> a_ij or b_ki) in it.
+    """
+
+    kind: ClassVar[str] = "telemetry"
+    agent_id: str
+    tick: int
+    stamp_ns: int
+    x: tuple[float, ...]
+    u: tuple[float, ...]
+    eta: tuple[float, ...]
+    graph: str
+    weights: tuple[tuple[str, float], ...]
+    deadline_misses: int = 0
+    schema: int = SCHEMA_VERSION
+
+    @classmethod
+    def from_obj(cls, obj: dict[str, Any], dims: Dims | None = None) -> Telemetry:
+        raw_w = obj.get("weights")
+        if not isinstance(raw_w, dict):
+            raise WireError("weights: expected an object of sender -> weight")
+        weights = []
+        for sender, w in raw_w.items():
+            (wf,) = _vec([w], f"weights.{sender}", 1)
+            if wf < 0:
+                raise WireError(f"weights.{sender}: negative weight {wf}")
+            weights.append((_ident(sender, "weights key"), wf))
+        graph = obj.get("graph")
+        if not isinstance(graph, str) or len(graph) > 64:
+            raise WireError(f"graph: expected a graph name, found {graph!r}")
+        return cls(
+            agent_id=_ident(obj.get("agent_id"), "agent_id"),
+            tick=_int(obj.get("tick"), "tick"),
+            stamp_ns=_int(obj.get("stamp_ns"), "stamp_ns"),
+            x=_vec(obj.get("x"), "x", dims.x if dims else None),
+            u=_vec(obj.get("u"), "u", dims.u if dims else None),
+            eta=_vec(obj.get("eta"), "eta", dims.eta if dims else None),
+            graph=graph,
+            weights=tuple(weights),
+            deadline_misses=_int(obj.get("deadline_misses", 0), "deadline_misses"),
+        )
+
+    def to_obj(self) -> dict[str, Any]:
+        obj = _plain(self)
+        obj["weights"] = dict(self.weights)
+        return obj
+
+
+@dataclass(frozen=True, slots=True)
+class TopologyEvent:
+    """The active communication graph changed at ``stamp_ns`` (schedule or range)."""
+
+    kind: ClassVar[str] = "topology"
+    tick: int
+    stamp_ns: int
+    graph: str
+    schema: int = SCHEMA_VERSION
+
+    @classmethod
+    def from_obj(cls, obj: dict[str, Any], dims: Dims | None = None) -> TopologyEvent:
+        graph = obj.get("graph")
+        if not isinstance(graph, str) or len(graph) > 64:
+            raise WireError(f"graph: expected a graph name, found {graph!r}")
+        return cls(
+            tick=_int(obj.get("tick"), "tick"),
+            stamp_ns=_int(obj.get("stamp_ns"), "stamp_ns"),
+            graph=graph,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class ClockTick:
+    """Lockstep clock: start control period ``tick``; ``seqs`` are the beacon sequence
+    numbers each sender had published when the period was released."""
+
+    kind: ClassVar[str] = "clock"
+    tick: int
+    stamp_ns: int
+    seqs: tuple[tuple[str, int], ...] = ()
+    stop: bool = False
+    schema: int = SCHEMA_VERSION
+
+    @classmethod
+    def from_obj(cls, obj: dict[str, Any], dims: Dims | None = None) -> ClockTick:
+        raw = obj.get("seqs", {})
+        if not isinstance(raw, dict):
+            raise WireError("seqs: expected an object of agent id -> sequence number")
+        stop = obj.get("stop", False)
+        if not isinstance(stop, bool):
+            raise WireError("stop: expected a boolean")
+        return cls(
+            tick=_int(obj.get("tick"), "tick"),
+            stamp_ns=_int(obj.get("stamp_ns"), "stamp_ns"),
+            seqs=tuple((_ident(k, "seqs key"), _int(v, f"seqs.{k}")) for k, v in raw.items()),
+            stop=stop,
+        )
+
+    def to_obj(self) -> dict[str, Any]:
+        obj = _plain(self)
+        obj["seqs"] = dict(self.seqs)
+        return obj
+
+
+Record = Beacon | LeaderState | Telemetry | TopologyEvent | ClockTick
+_TYPES: Final[dict[str, type[Record]]] = {
+    t.kind: t for t in (Beacon, LeaderState, Telemetry, TopologyEvent, ClockTick)
+}
+
+
+@dataclass(frozen=True, slots=True)
+class Dims:
+    """Expected vector lengths, for decoders that know the scenario."""
+
+    x: int | None = None
+    u: int | None = None
+    eta: int | None = None
+    position: int | None = None
+
+
+def _plain(rec: Record) -> dict[str, Any]:
+    obj = asdict(rec)
+    for k, v in obj.items():
+        if isinstance(v, tuple):
+            obj[k] = list(v)
+    return obj
+
+
+def to_obj(rec: Record) -> dict[str, Any]:
+    """The JSON object of a record (the ``to_obj`` method where a type has one)."""
+    method = getattr(rec, "to_obj", None)
+    return method() if method is not None else _plain(rec)  # type: ignore[no-any-return]
+
+
+def encode(rec: Record) -> bytes:
+    """Encode a record as compact JSON. Floats use the shortest repr that round-trips,
+    so decoding gives back exactly the same numbers."""
+    return json.dumps(to_obj(rec), separators=(",", ":"), allow_nan=False).encode()
+
+
+def decode(kind: str, payload: bytes, dims: Dims | None = None) -> Record:
+    """Decode and validate one record of ``kind``; raises :class:`WireError`."""
+    cls = _TYPES.get(kind)
+    if cls is None:
+        raise WireError(f"unknown record kind {kind!r}")
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise WireError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
+    try:
+        obj = json.loads(payload, parse_constant=_reject_constant)
+    except (ValueError, UnicodeDecodeError, RecursionError) as exc:
+        raise WireError(f"not valid JSON: {exc}") from None
+    if not isinstance(obj, dict):
+        raise WireError(f"expected a JSON object, found {type(obj).__name__}")
+    version = obj.get("schema")
+    if version != SCHEMA_VERSION:
+        raise WireError(f"schema version {version!r}, expected {SCHEMA_VERSION}")
+    return cls.from_obj(obj, dims)
+
+
+def _reject_constant(name: str) -> float:
+    raise WireError(f"non-finite constant {name} in payload")
+
+
+_VEC = {"type": "array", "items": {"type": "number"}}
+_COMMON = {"schema": {"type": "integer", "const": SCHEMA_VERSION}}
+_SCHEMAS: Final[dict[str, dict[str, Any]]] = {
+    "beacon": {
+        "agent_id": {"type": "string"},
+        "seq": {"type": "integer"},
+        "tick": {"type": "integer"},
+        "stamp_ns": {"type": "integer"},
+        "eta": _VEC,
+        "position": _VEC,
+        "reason": {"type": "string", "enum": list(TRIGGER_REASONS)},
+    },
+    "leader": {
+        "agent_id": {"type": "string"},
+        "seq": {"type": "integer"},
+        "tick": {"type": "integer"},
+        "stamp_ns": {"type": "integer"},
+        "v": _VEC,
+        "position": _VEC,
+    },
+    "telemetry": {
+        "agent_id": {"type": "string"},
+        "tick": {"type": "integer"},
+        "stamp_ns": {"type": "integer"},
+        "x": _VEC,
+        "u": _VEC,
+        "eta": _VEC,
+        "graph": {"type": "string"},
+        "weights": {"type": "object", "additionalProperties": {"type": "number"}},
+        "deadline_misses": {"type": "integer"},
+    },
+    "topology": {
+        "tick": {"type": "integer"},
+        "stamp_ns": {"type": "integer"},
+        "graph": {"type": "string"},
+    },
+    "clock": {
+        "tick": {"type": "integer"},
+        "stamp_ns": {"type": "integer"},
+        "seqs": {"type": "object", "additionalProperties": {"type": "integer"}},
+        "stop": {"type": "boolean"},
+    },
+}
+
+
+def json_schema(kind: str) -> dict[str, Any]:
+    """The JSON Schema of a record kind, as stored in MCAP (``corral.<Kind>``)."""
+    props = {**_SCHEMAS[kind], **_COMMON}
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": f"corral.{_TYPES[kind].__name__}",
+        "type": "object",
+        "properties": props,
+        "required": sorted(props),
+    }
+
+
+_KINDS_WITH_ID: Final = ("beacon", "leader", "telemetry", "alive", "cmd")
+_KINDS_WITHOUT_ID: Final = ("topology", "clock")
+
+
+def key(swarm: str, kind: str, agent_id: str | None = None) -> str:
+    """The key expression (and MCAP topic) of a record kind, e.g. ``corral/s/beacon/F1``."""
+    _ident(swarm, "swarm")
+    if kind in _KINDS_WITH_ID:
+        if agent_id is None:
+            raise ValueError(f"key kind {kind!r} needs an agent id")
+        return f"corral/{swarm}/{kind}/{_ident(agent_id, 'agent_id')}"
+    if kind in _KINDS_WITHOUT_ID:
+        return f"corral/{swarm}/{kind}"
+    raise ValueError(f"unknown key kind {kind!r}")
+
+
+def parse_key(k: str) -> tuple[str, str, str | None]:
+    """Split a key expression into (swarm, kind, agent id or None); raises WireError."""
+    parts = k.split("/")
+    if len(parts) == 4 and parts[0] == "corral" and parts[2] in _KINDS_WITH_ID:
+        return parts[1], parts[2], _ident(parts[3], "agent id in key")
+    if len(parts) == 3 and parts[0] == "corral" and parts[2] in _KINDS_WITHOUT_ID:
+        return parts[1], parts[2], None
+    raise WireError(f"not a corral key: {k!r}")
