@@ -26,7 +26,7 @@ from __future__ import annotations
 import json
 import math
 import re
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any, ClassVar, Final
 
 from agent.errors import WireError
@@ -263,10 +263,10 @@ class Dims:
 
 
 def _plain(rec: Record) -> dict[str, Any]:
-    obj = asdict(rec)
-    for k, v in obj.items():
-        if isinstance(v, tuple):
-            obj[k] = list(v)
+    obj = {}
+    for name in rec.__slots__:  # dataclass(slots=True): the fields, in order
+        value = getattr(rec, name)
+        obj[name] = list(value) if isinstance(value, tuple) else value
     return obj
 
 

@@ -1,0 +1,210 @@
+"""The ``corral`` command line: the composition root.
+
+Every subcommand is ``main(argv) -> int``: 0 on success, 2 with one line
+``error: ...`` on stderr for bad input (never a traceback), 130 on Ctrl-C. Packages
+``bridge`` and ``sim_plant`` are imported inside the subcommands that need them, so
+``agent`` never imports ``bridge`` at module level.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from agent.errors import CorralError
+from agent.scenario import Scenario, load_scenario
+
+__all__ = ["main"]
+
+
+def _load(args: argparse.Namespace) -> Scenario:
+    overrides = list(args.set or [])
+    if getattr(args, "duration", None) is not None:
+        overrides.append(f"duration_s={args.duration}")
+    return load_scenario(args.scenario, overrides)
+
+
+def _fmt(a: np.ndarray) -> str:
+    return np.array2string(np.asarray(a), precision=4, suppress_small=True,
+                           separator=", ", max_line_width=200).replace("\n", "")
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from agent.graph import check_scenario_graphs
+    from agent.observer import discretise_observer
+    from agent.synthesis import synthesise
+
+    sc = _load(args)
+    gains = synthesise(sc)
+    obs = discretise_observer(sc.S, sc.dt_s)
+    reports = check_scenario_graphs(sc, obs.Phi, obs.Gamma0)
+    print(f"scenario {sc.name!r} ({sc.source}): {len(sc.followers)} followers, "
+          f"{len(sc.leaders)} leaders, n = {sc.n}, dt_s = {sc.dt_s:g}, "
+          f"duration_s = {sc.duration_s:g}")
+    print(f"exosystem S = {_fmt(sc.S)}, eigenvalues {_fmt(np.linalg.eigvals(sc.S))}")
+    print(f"coupling {sc.coupling.law}, trigger {sc.trigger.rule} (sigma {sc.trigger.sigma:g}, "
+          f"eps0 {sc.trigger.eps0:g}, hold {sc.trigger.hold}), switching "
+          f"{sc.topology.switching}, gamma {sc.gamma:g}")
+    for fid, g in gains.items():
+        src = "LQR" if g.K1_from_lqr else "scenario"
+        print(f"  {fid}: U = {_fmt(g.U)}  K1 = {_fmt(g.K1)} ({src})  K2 = {_fmt(g.K2)}  "
+              f"margin(A+BK1) = {g.stability_margin:.4g}")
+    for name, r in reports.items():
+        extra = ""
+        if r.observer_margin is not None:
+            extra = (f"  min Re eig(L_FF) = {r.lff_eig_min_real:.4g}  observer margin = "
+                     f"{r.observer_margin:.4g}  sampled radius = {r.sampled_radius:.6f}")
+        print(f"  graph {name}: {len(sc.topology.graphs[name])} edges{extra}")
+        for i, fid in enumerate(sc.follower_ids[:20]):
+            print(f"    W[{fid}] = {_fmt(r.W[i])}")
+    print("ok")
+    return 0
+
+
+def _progress(total: int, enabled: bool) -> tuple[Callable[[int], None] | None, Callable[[], None]]:
+    if not enabled:
+        return None, lambda: None
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    prog = Progress(TextColumn("sim"), BarColumn(), TextColumn("{task.completed}/{task.total} ticks"),
+                    TimeRemainingColumn(), transient=True)
+    task = prog.add_task("sim", total=total)
+    prog.start()
+
+    def tick(k: int) -> None:
+        if k % 50 == 0 or k == total - 1:
+            prog.update(task, completed=k + 1)
+
+    return tick, prog.stop
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    from agent.engine import Engine
+    from agent.graph import check_scenario_graphs
+    from agent.observer import discretise_observer
+    from agent.synthesis import synthesise
+    from bridge.session import SessionMeta, SessionWriter
+    from bridge.summary import write_summary
+
+    sc = _load(args)
+    gains = synthesise(sc)
+    obs = discretise_observer(sc.S, sc.dt_s)
+    check_scenario_graphs(sc, obs.Phi, obs.Gamma0)
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CorralError(f"--out {out}: cannot create directory: {exc.strerror}") from None
+    session = out / "session.mcap"
+    meta = SessionMeta(swarm=sc.swarm, clock="sim", scenario=dict(sc.resolved),
+                       followers=sc.follower_ids, leaders=sc.leader_ids,
+                       position=sc.position, dt_s=sc.dt_s)
+    t0 = time.perf_counter()
+    tick, stop = _progress(sc.ticks, sys.stderr.isatty() and not args.quiet)
+    try:
+        with SessionWriter(session, metadata=meta) as writer:
+            res = Engine(sc, gains).run(sink=writer.write, progress=tick)
+    finally:
+        stop()
+    wall = time.perf_counter() - t0
+    summary = write_summary(session, out / "summary.json")
+    if args.report:
+        from bridge.report import write_report
+
+        write_report(session, out)
+    if not args.quiet:
+        print(f"{sc.name}: {res.ticks} ticks ({sc.duration_s:g} s simulated) in {wall:.2f} s; "
+              f"containment error {summary['containment_error_final']:.3g}; "
+              f"{summary['broadcasts_per_follower_per_s']:.3g} broadcasts/follower/s")
+        print(f"wrote {session}, {out / 'summary.json'}"
+              + (f", {out / 'report.html'}" if args.report else ""))
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from bridge.report import write_report
+    from bridge.summary import write_summary
+
+    target = Path(args.session)
+    session = target / "session.mcap" if target.is_dir() else target
+    if not session.exists():
+        raise CorralError(f"{session}: no such session file")
+    out = Path(args.out) if args.out else session.parent
+    out.mkdir(parents=True, exist_ok=True)
+    summary = write_summary(session, out / "summary.json")
+    html = write_report(session, out)
+    print(f"wrote {html} ({summary.get('messages_read', '?')} messages read"
+          + (", file was truncated" if summary.get("truncated") else "") + ")")
+    return 0
+
+
+def cmd_vehicle_sim(argv: list[str]) -> int:
+    from sim_plant.vehicle_sim import main as vehicle_main
+
+    return vehicle_main(argv)
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="corral", description="Distributed containment control "
+                                 "of a swarm (event-triggered observers, variable coupling, "
+                                 "switching topology).")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def scenario_args(p: argparse.ArgumentParser) -> None:
+        p.add_argument("scenario", help="scenario TOML file")
+        p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                       help="override a scenario field by dotted path (repeatable)")
+
+    p = sub.add_parser("check", help="validate a scenario and print gains, W and margins")
+    scenario_args(p)
+    p.set_defaults(func=cmd_check)
+
+    p = sub.add_parser("sim", help="run the whole swarm in one process; write session.mcap")
+    scenario_args(p)
+    p.add_argument("--duration", type=float, metavar="S", help="simulated seconds")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument("--report", action="store_true", help="also write plots and report.html")
+    p.add_argument("--quiet", action="store_true", help="print nothing on success")
+    p.set_defaults(func=cmd_sim)
+
+    p = sub.add_parser("report", help="plots and report.html from a session")
+    p.add_argument("session", help="session.mcap, or a directory holding one")
+    p.add_argument("--out", metavar="DIR", help="output directory (default: beside the session)")
+    p.set_defaults(func=cmd_report)
+
+    sub.add_parser("vehicle-sim", help="a SITL-style MAVLink multirotor simulator",
+                   add_help=False)
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    if args_list[:1] == ["vehicle-sim"]:
+        return cmd_vehicle_sim(args_list[1:])
+    parser = _parser()
+    try:
+        args = parser.parse_args(args_list)
+    except SystemExit as exc:  # argparse already printed its one-line usage error
+        return int(exc.code or 0)
+    try:
+        result: int = args.func(args)
+        return result
+    except CorralError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except OSError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,41 @@
+"""Linear time-invariant plants, discretised exactly under a zero-order hold on u."""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+from numpy.typing import NDArray
+
+__all__ = ["LinearPlant", "zoh_discretise"]
+
+Arr = NDArray[np.float64]
+
+
+def zoh_discretise(A: Arr, B: Arr, dt_s: float) -> tuple[Arr, Arr]:
+    """``(Ad, Bd)`` with ``x(t + dt) = Ad x(t) + Bd u`` for u held over the period,
+    from one matrix exponential of ``[[A, B], [0, 0]] dt``. A (n, n), B (n, m)."""
+    n, m = B.shape
+    aug = np.zeros((n + m, n + m))
+    aug[:n, :n] = A
+    aug[:n, n:] = B
+    E = scipy.linalg.expm(aug * dt_s)
+    return E[:n, :n].copy(), E[:n, n:].copy()
+
+
+class LinearPlant:
+    """``x' = A x + B u``, stepped one control period at a time.
+
+    Not thread-safe: one loop owns it. ``x`` is the state at the current period start.
+    """
+
+    def __init__(self, A: Arr, B: Arr, dt_s: float, x0: Arr) -> None:
+        self.Ad, self.Bd = zoh_discretise(np.asarray(A, float), np.asarray(B, float), dt_s)
+        self.dt_s = dt_s
+        self.x: Arr = np.array(x0, dtype=np.float64)
+        if self.x.shape != (self.Ad.shape[0],):
+            raise ValueError(f"x0: expected {self.Ad.shape[0]} entries, found {self.x.shape}")
+
+    def step(self, u: Arr) -> Arr:
+        """Hold ``u`` (m,) for one period; returns the new state (n,)."""
+        self.x = self.Ad @ self.x + self.Bd @ np.asarray(u, dtype=np.float64)
+        return self.x
