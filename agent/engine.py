@@ -28,12 +28,18 @@ from agent import trigger as trig
 from agent.coupling import edge_weights
 from agent.errors import GraphError
 from agent.graph import unreached
-from agent.observer import discretise_observer, observer_step, predict
+from agent.observer import (
+    control_input,
+    coupling_term,
+    discretise_observer,
+    observer_step,
+    predict,
+)
 from agent.scenario import Edge, Scenario
 from agent.synthesis import Gains
 from agent.topology import active_graph_name, distances, range_update, stamp_ns
 from agent.wire import Beacon, LeaderState, Telemetry, TopologyEvent, encode, key
-from sim_plant.linear import zoh_discretise
+from sim_plant.linear import step_batch, zoh_discretise
 
 __all__ = ["Engine", "EngineResult", "Sink"]
 
@@ -82,8 +88,12 @@ class Engine:
         self.Bd = np.zeros((p, n, m_max))
         self.K1 = np.zeros((p, m_max, n))
         self.K2 = np.zeros((p, m_max, n))
+        cache: dict[bytes, tuple[Arr, Arr]] = {}  # many followers share a plant model
         for i, f in enumerate(sc.followers):
-            Ad, Bd = zoh_discretise(f.A, f.B, sc.dt_s)
+            plant_key = f.A.tobytes() + f.B.tobytes() + bytes(f.B.shape)
+            if plant_key not in cache:
+                cache[plant_key] = zoh_discretise(f.A, f.B, sc.dt_s)
+            Ad, Bd = cache[plant_key]
             m = f.B.shape[1]
             self.Ad[i], self.Bd[i, :, :m] = Ad, Bd
             self.K1[i, :m], self.K2[i, :m] = gains[f.id].K1, gains[f.id].K2
@@ -160,15 +170,12 @@ class Engine:
                          encode(TopologyEvent(k, ts, gname)))
             w = edge_weights(d, sc.coupling)
             hats = np.concatenate([H, v])
-            diff = w[:, None] * (hats[src] - H[dst])
-            Z = np.empty_like(eta)
-            for c in range(self.n):
-                Z[:, c] = np.bincount(dst, weights=diff[:, c], minlength=p)
+            Z = coupling_term(hats[src], H[dst], w, dst, p)
             # 4. control and exact advance
-            u = np.einsum("pmn,pn->pm", self.K1, x) + np.einsum("pmn,pn->pm", self.K2, eta)
+            u = control_input(self.K1, self.K2, x, eta)
             if sink is not None and k % sc.record_every == 0:
                 self._telemetry(sink, k, ts, x, u, eta, gname, src, dst, w)
-            x = np.einsum("pij,pj->pi", self.Ad, x) + np.einsum("pij,pj->pi", self.Bd, u)
+            x = step_batch(self.Ad, self.Bd, x, u)
             eta = observer_step(eta, Z, sc.gamma, obs, hold)
             Zh = predict(Z, obs, hold)
             H = predict(H, obs, hold)

@@ -24,7 +24,14 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
-__all__ = ["ObserverDiscretisation", "discretise_observer", "observer_step", "predict"]
+__all__ = [
+    "ObserverDiscretisation",
+    "control_input",
+    "coupling_term",
+    "discretise_observer",
+    "observer_step",
+    "predict",
+]
 
 Arr = NDArray[np.float64]
 
@@ -63,4 +70,25 @@ def predict(hat: Arr, d: ObserverDiscretisation, hold: str) -> Arr:
     if hold == "zoh":
         return hat
     out: Arr = hat @ d.Phi.T
+    return out
+
+
+def coupling_term(hats_src: Arr, hats_dst: Arr, w: Arr, dst: NDArray[np.int64], p: int) -> Arr:
+    """``z[i] = sum over edges e into i of w[e] (hats_src[e] - hats_dst[e])``, summed in
+    edge order. Shapes: hats (E, n), w (E,), dst (E,) receiver index in 0..p-1; out (p, n).
+
+    The engine (all receivers at once) and an agent (its own in-edges, ``dst = 0``) call
+    this same function, so both add the same terms in the same order.
+    """
+    diff = w[:, None] * (hats_src - hats_dst)
+    n = hats_src.shape[1] if hats_src.ndim == 2 else 0
+    z = np.empty((p, n))
+    for c in range(n):
+        z[:, c] = np.bincount(dst, weights=diff[:, c], minlength=p)
+    return z
+
+
+def control_input(K1: Arr, K2: Arr, x: Arr, eta: Arr) -> Arr:
+    """``u = K1 x + K2 eta`` for a batch: K (p, m, n), x and eta (p, n); out (p, m)."""
+    out: Arr = np.einsum("pmn,pn->pm", K1, x) + np.einsum("pmn,pn->pm", K2, eta)
     return out

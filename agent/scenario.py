@@ -432,7 +432,8 @@ def _topology(r: _Reader, dt_s: float, followers: set[str], leaders: set[str]) -
         _ident(gr, gname, gname)
         if not isinstance(edges_raw, list) or not all(isinstance(e, str) for e in edges_raw):
             raise gr.err(gname, "expected a list of edges like \"L1->F1\" (sender->receiver)")
-        edges = []
+        edges: list[Edge] = []
+        seen: set[Edge] = set()
         for text in edges_raw:
             mt = _EDGE_RE.match(text)
             if not mt:
@@ -443,8 +444,9 @@ def _topology(r: _Reader, dt_s: float, followers: set[str], leaders: set[str]) -
                     raise gr.err(gname, f"edge {text!r}: unknown agent {who!r}")
             if e.sender == e.receiver:
                 raise gr.err(gname, f"edge {text!r}: a self-loop")
-            if e in edges:
+            if e in seen:
                 raise gr.err(gname, f"edge {text!r} appears twice")
+            seen.add(e)
             edges.append(e)
         graphs[gname] = tuple(edges)
     if not graphs:

@@ -32,18 +32,22 @@ from typing import Any, ClassVar, Final
 from agent.errors import WireError
 
 __all__ = [
-    "MAX_PAYLOAD_BYTES",
-    "SCHEMA_VERSION",
     "Beacon",
     "ClockTick",
+    "Dims",
     "LeaderState",
+    "MAX_PAYLOAD_BYTES",
     "Record",
+    "SCHEMA_VERSION",
+    "TRIGGER_REASONS",
     "Telemetry",
     "TopologyEvent",
     "decode",
+    "encode",
     "json_schema",
     "key",
     "parse_key",
+    "to_obj",
 ]
 
 SCHEMA_VERSION: Final = 1

@@ -6,7 +6,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
-__all__ = ["LinearPlant", "zoh_discretise"]
+__all__ = ["LinearPlant", "step_batch", "zoh_discretise"]
 
 Arr = NDArray[np.float64]
 
@@ -20,6 +20,12 @@ def zoh_discretise(A: Arr, B: Arr, dt_s: float) -> tuple[Arr, Arr]:
     aug[:n, n:] = B
     E = scipy.linalg.expm(aug * dt_s)
     return E[:n, :n].copy(), E[:n, n:].copy()
+
+
+def step_batch(Ad: Arr, Bd: Arr, x: Arr, u: Arr) -> Arr:
+    """One period for a batch of plants: Ad (p, n, n), Bd (p, n, m), x (p, n), u (p, m)."""
+    out: Arr = np.einsum("pij,pj->pi", Ad, x) + np.einsum("pij,pj->pi", Bd, u)
+    return out
 
 
 class LinearPlant:
@@ -37,5 +43,6 @@ class LinearPlant:
 
     def step(self, u: Arr) -> Arr:
         """Hold ``u`` (m,) for one period; returns the new state (n,)."""
-        self.x = self.Ad @ self.x + self.Bd @ np.asarray(u, dtype=np.float64)
+        u = np.asarray(u, dtype=np.float64)
+        self.x = step_batch(self.Ad[None], self.Bd[None], self.x[None], u[None])[0]
         return self.x

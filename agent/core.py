@@ -1,0 +1,159 @@
+"""One agent's controller, without any I/O: what a ``corral agent`` process runs.
+
+:class:`FollowerCore` holds one follower's observer, trigger state and what it has heard;
+:class:`LeaderCore` one leader's exosystem. They follow the same period order as the
+in-process engine (docs/design.md) and call the same functions on arrays of batch size
+one, so a swarm of cores fed every message reproduces :class:`agent.engine.Engine`.
+
+Not thread-safe: one loop owns a core (bus callbacks only hand records to that loop).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agent import trigger as trig
+from agent.coupling import edge_weights
+from agent.observer import control_input, coupling_term, discretise_observer, observer_step, predict
+from agent.scenario import Scenario
+from agent.synthesis import Gains
+from agent.topology import active_graph_name, distances, range_update, stamp_ns
+from agent.wire import Beacon, LeaderState, Telemetry
+
+__all__ = ["FollowerCore", "LeaderCore"]
+
+Arr = NDArray[np.float64]
+
+
+@dataclass
+class _Heard:
+    hat: Arr  # (1, n), propagated by the hold model every period
+    pos: Arr  # (d,)
+    seq: int
+
+
+class LeaderCore:
+    """A leader: ``v' = S v``, published at every period start."""
+
+    def __init__(self, sc: Scenario, lid: str) -> None:
+        self.sc, self.id = sc, lid
+        spec = next(ld for ld in sc.leaders if ld.id == lid)
+        self.obs = discretise_observer(sc.S, sc.dt_s)
+        self.v: Arr = np.array(spec.v0, dtype=np.float64)[None]
+        self.pos = np.array(sc.position, dtype=np.int64)
+
+    def state(self, k: int) -> LeaderState:
+        """The record for period k (call once per period, then :meth:`advance`)."""
+        return LeaderState(self.id, k + 1, k, stamp_ns(k, self.sc.dt_s),
+                           tuple(self.v[0].tolist()), tuple(self.v[0, self.pos].tolist()))
+
+    def advance(self) -> None:
+        self.v = self.v @ self.obs.Phi.T
+
+
+class FollowerCore:
+    """A follower's observer, trigger and control law. ``x`` comes from its plant."""
+
+    def __init__(self, sc: Scenario, gains: Gains, fid: str) -> None:
+        self.sc, self.id = sc, fid
+        spec = next(f for f in sc.followers if f.id == fid)
+        self.obs = discretise_observer(sc.S, sc.dt_s)
+        self.K1, self.K2 = np.array(gains.K1)[None], np.array(gains.K2)[None]
+        self.eta: Arr = np.array(spec.eta0, dtype=np.float64)[None]
+        self.hat: Arr = self.eta.copy()  # own last broadcast as neighbours hold it
+        self.z_held: Arr = np.zeros_like(self.eta)
+        self.tb = 0
+        self.seq = 0
+        self.pos = np.array(sc.position, dtype=np.int64)
+        self.silence = trig.silence_ticks(sc.trigger, sc.dt_s)
+        #: in-edge senders per graph, in declared order
+        self.in_edges = {g: [e.sender for e in es if e.receiver == fid]
+                         for g, es in sc.topology.graphs.items()}
+        self.range_on = np.zeros(len(self.in_edges[sc.topology.graph]), dtype=bool)
+        self.heard: dict[str, _Heard] = {}
+        self.leaders: dict[str, LeaderState] = {}
+        self.leader_ids = set(sc.leader_ids)
+
+    @property
+    def senders(self) -> set[str]:
+        """Every agent this follower may hear, in any graph."""
+        return {s for senders in self.in_edges.values() for s in senders}
+
+    def trigger(self, k: int, x: Arr) -> Beacon | None:
+        """Period k, step 2: the beacon to broadcast at ``t_k``, if the trigger fires."""
+        err = np.linalg.norm(self.hat - self.eta, axis=1)
+        reason = trig.decide(k, err, np.linalg.norm(self.z_held, axis=1),
+                             np.array([k - self.tb]), self.sc.trigger, self.silence)[0]
+        if reason == trig.NONE:
+            return None
+        self.hat = self.eta.copy()
+        self.tb = k
+        self.seq += 1
+        b = Beacon(self.id, self.seq, k, stamp_ns(k, self.sc.dt_s), tuple(self.eta[0].tolist()),
+                   tuple(np.asarray(x, dtype=np.float64)[self.pos].tolist()),
+                   trig.REASONS[int(reason)])
+        return b
+
+    def hear(self, b: Beacon) -> None:
+        """A beacon to use from the current period on (the caller picks which)."""
+        self.heard[b.agent_id] = _Heard(np.array(b.eta)[None], np.array(b.position), b.seq)
+
+    def hear_leader(self, s: LeaderState) -> None:
+        """A leader's state for the current period."""
+        self.leaders[s.agent_id] = s
+
+    def forget(self, agent_id: str) -> None:
+        """Drop what was heard from an agent that left (its edges are then skipped)."""
+        self.heard.pop(agent_id, None)
+        self.leaders.pop(agent_id, None)
+
+    def _sender_state(self, s: str) -> tuple[Arr, Arr] | None:
+        if s in self.leader_ids:
+            ls = self.leaders.get(s)
+            return None if ls is None else (np.array(ls.v), np.array(ls.position))
+        h = self.heard.get(s)
+        return None if h is None else (h.hat[0], h.pos)
+
+    def update(self, k: int, x: Arr) -> tuple[Arr, Telemetry]:
+        """Period k, steps 3-5: weights, coupling, ``u`` (held over the period), and the
+        observer advanced to ``t_{k+1}``. Returns ``u`` (m,) and the telemetry record."""
+        sc = self.sc
+        x = np.asarray(x, dtype=np.float64)
+        own_pos = x[None][:, self.pos]
+        if sc.topology.switching == "range":
+            gname = f"{sc.topology.graph}@range"
+            cands = self.in_edges[sc.topology.graph]
+            states = [self._sender_state(s) for s in cands]
+            known = np.array([st is not None for st in states])
+            spos = np.array([st[1] if st is not None else own_pos[0] + np.inf for st in states])
+            if len(cands):
+                d_all = distances(own_pos[np.zeros(len(cands), dtype=np.int64)], spos)
+                self.range_on = range_update(self.range_on, d_all, sc.topology.radius,
+                                             sc.topology.hysteresis) & known
+            use = [i for i in range(len(cands)) if self.range_on[i]]
+        else:
+            gname = active_graph_name(sc, k)
+            cands = self.in_edges[gname]
+            states = [self._sender_state(s) for s in cands]
+            use = [i for i, st in enumerate(states) if st is not None]
+        senders = [cands[i] for i in use]
+        hats = np.array([states[i][0] for i in use]).reshape(len(use), sc.n)  # type: ignore[index]
+        spos = np.array([states[i][1] for i in use]).reshape(len(use), len(self.pos))  # type: ignore[index]
+        zeros = np.zeros(len(use), dtype=np.int64)
+        d = distances(own_pos[zeros], spos)
+        w = edge_weights(d, sc.coupling)
+        z = coupling_term(hats, self.hat[zeros], w, zeros, 1)
+        u = control_input(self.K1, self.K2, x[None], self.eta)
+        tele = Telemetry(self.id, k, stamp_ns(k, sc.dt_s), tuple(x.tolist()),
+                         tuple(u[0].tolist()), tuple(self.eta[0].tolist()), gname,
+                         tuple(zip(senders, w.tolist(), strict=True)))
+        self.eta = observer_step(self.eta, z, sc.gamma, self.obs, sc.trigger.hold)
+        self.z_held = predict(z, self.obs, sc.trigger.hold)
+        self.hat = predict(self.hat, self.obs, sc.trigger.hold)
+        for h in self.heard.values():
+            h.hat = predict(h.hat, self.obs, sc.trigger.hold)
+        self.leaders.clear()
+        return u[0], tele
