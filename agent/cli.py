@@ -9,7 +9,6 @@ Every subcommand is ``main(argv) -> int``: 0 on success, 2 with one line
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -144,6 +143,101 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bus(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    from agent.bus import ZenohBus, zenoh_options_from_args
+
+    return ZenohBus(zenoh_options_from_args(args))
+
+
+def cmd_agent(args: argparse.Namespace) -> int:
+    from agent.runtime import run_follower, run_leader
+
+    sc = _load(args)
+    if args.id in sc.leader_ids:
+        with _bus(args) as bus:
+            stats = run_leader(sc, args.id, bus, args.clock, args.speed or 1.0)
+    elif args.id in sc.follower_ids:
+        with _bus(args) as bus:
+            stats = run_follower(sc, args.id, bus, args.plant, args.clock, args.speed or 1.0)
+    else:
+        raise CorralError(f"--id {args.id}: not an agent of {sc.source} "
+                          f"(followers {', '.join(sc.follower_ids)}; leaders "
+                          f"{', '.join(sc.leader_ids)})")
+    print(f"{args.id}: {stats.ticks} periods, {stats.broadcasts} broadcasts, "
+          f"{stats.deadline_misses} deadline misses, {stats.rejected} payloads rejected")
+    return 0
+
+
+def cmd_clock(args: argparse.Namespace) -> int:
+    from agent.runtime import run_clock
+
+    sc = _load(args)
+    with _bus(args) as bus:
+        t0 = time.perf_counter()
+        ticks = run_clock(sc, bus, args.clock, tuple(args.expect or ()), args.speed)
+        wall = time.perf_counter() - t0
+    print(f"clock: {ticks} periods in {wall:.3f} s ({ticks / max(wall, 1e-9):.0f} ticks/s)")
+    return 0
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from bridge.recorder import run_recorder
+    from bridge.session import SessionMeta
+
+    sc = _load(args)
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    meta = SessionMeta(swarm=sc.swarm, clock=args.clock, scenario=dict(sc.resolved),
+                       followers=sc.follower_ids, leaders=sc.leader_ids,
+                       position=sc.position, dt_s=sc.dt_s)
+    with _bus(args) as bus:
+        stats = run_recorder(bus, Path(args.out), meta, sc.ticks - 1, stop)
+    print(f"recorder: {stats.written} messages written, {stats.rejected} rejected")
+    return 0
+
+
+def cmd_swarm(args: argparse.Namespace) -> int:
+    from agent.graph import check_scenario_graphs
+    from agent.observer import discretise_observer
+    from agent.swarm import run_swarm
+    from agent.synthesis import synthesise
+    from bridge.summary import write_summary
+
+    sc = _load(args)
+    synthesise(sc)
+    obs = discretise_observer(sc.S, sc.dt_s)
+    check_scenario_graphs(sc, obs.Phi, obs.Gamma0)
+    plants = {}
+    for item in args.plant or []:
+        fid, sep, uri = item.partition("=")
+        if not sep or fid not in sc.follower_ids:
+            raise CorralError(f"--plant {item!r}: expected FOLLOWER=URI with a follower of "
+                              f"{sc.source}")
+        plants[fid] = uri
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    overrides = list(args.set or [])
+    if args.duration is not None:
+        overrides.append(f"duration_s={args.duration}")
+    res = run_swarm(sc, args.scenario, overrides, out, args.clock, args.speed, plants,
+                    progress=sys.stderr.isatty() and not args.quiet)
+    summary = write_summary(res.session, out / "summary.json")
+    if args.report:
+        from bridge.report import write_report
+
+        write_report(res.session, out)
+    if not args.quiet:
+        print(f"{sc.name}: {res.ticks} periods over {len(sc.followers) + len(sc.leaders)} "
+              f"agent processes in {res.wall_s:.2f} s; containment error "
+              f"{summary['containment_error_final']:.3g}; {res.broadcasts} broadcasts")
+        print(f"wrote {res.session}, {out / 'summary.json'}, logs in {out / 'logs'}")
+    return 0
+
+
 def cmd_vehicle_sim(argv: list[str]) -> int:
     from sim_plant.vehicle_sim import main as vehicle_main
 
@@ -177,6 +271,48 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("session", help="session.mcap, or a directory holding one")
     p.add_argument("--out", metavar="DIR", help="output directory (default: beside the session)")
     p.set_defaults(func=cmd_report)
+
+    def runtime_args(p: argparse.ArgumentParser) -> None:
+        from agent.bus import add_zenoh_arguments
+
+        p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
+                       help="lockstep: periods released by the clock; realtime: wall clock")
+        p.add_argument("--speed", type=float, metavar="X",
+                       help="realtime: run X times faster than the wall clock; lockstep: "
+                            "at most X times faster (default: as fast as possible)")
+        add_zenoh_arguments(p)
+
+    p = sub.add_parser("agent", help="run one leader or follower (one OS process)")
+    scenario_args(p)
+    p.add_argument("--id", required=True, help="the agent's id in the scenario")
+    p.add_argument("--plant", metavar="URI", help="plant backend (default: the scenario's)")
+    runtime_args(p)
+    p.set_defaults(func=cmd_agent)
+
+    p = sub.add_parser("clock", help="drive a distributed swarm (lockstep or realtime)")
+    scenario_args(p)
+    p.add_argument("--expect", action="append", metavar="ID",
+                   help="also wait for this participant's hello (e.g. recorder)")
+    runtime_args(p)
+    p.set_defaults(func=cmd_clock)
+
+    p = sub.add_parser("record", help="record corral/<swarm>/** to an MCAP session")
+    scenario_args(p)
+    p.add_argument("--out", required=True, metavar="FILE", help="session.mcap to write")
+    runtime_args(p)
+    p.set_defaults(func=cmd_record)
+
+    p = sub.add_parser("swarm", help="one process per agent over Zenoh, with clock and recorder")
+    scenario_args(p)
+    p.add_argument("--duration", type=float, metavar="S", help="simulated seconds")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument("--report", action="store_true", help="also write plots and report.html")
+    p.add_argument("--plant", action="append", metavar="ID=URI",
+                   help="plant backend of one follower (repeatable)")
+    p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
+    p.add_argument("--speed", type=float, metavar="X", help="see corral agent --speed")
+    p.add_argument("--quiet", action="store_true", help="print nothing on success")
+    p.set_defaults(func=cmd_swarm)
 
     sub.add_parser("vehicle-sim", help="a SITL-style MAVLink multirotor simulator",
                    add_help=False)

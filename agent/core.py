@@ -38,8 +38,8 @@ class _Heard:
 class LeaderCore:
     """A leader: ``v' = S v``, published at every period start."""
 
-    def __init__(self, sc: Scenario, lid: str) -> None:
-        self.sc, self.id = sc, lid
+    def __init__(self, sc: Scenario, lid: str, epoch_ns: int = 0) -> None:
+        self.sc, self.id, self.epoch_ns = sc, lid, epoch_ns
         spec = next(ld for ld in sc.leaders if ld.id == lid)
         self.obs = discretise_observer(sc.S, sc.dt_s)
         self.v: Arr = np.array(spec.v0, dtype=np.float64)[None]
@@ -47,7 +47,7 @@ class LeaderCore:
 
     def state(self, k: int) -> LeaderState:
         """The record for period k (call once per period, then :meth:`advance`)."""
-        return LeaderState(self.id, k + 1, k, stamp_ns(k, self.sc.dt_s),
+        return LeaderState(self.id, k + 1, k, self.epoch_ns + stamp_ns(k, self.sc.dt_s),
                            tuple(self.v[0].tolist()), tuple(self.v[0, self.pos].tolist()))
 
     def advance(self) -> None:
@@ -57,8 +57,8 @@ class LeaderCore:
 class FollowerCore:
     """A follower's observer, trigger and control law. ``x`` comes from its plant."""
 
-    def __init__(self, sc: Scenario, gains: Gains, fid: str) -> None:
-        self.sc, self.id = sc, fid
+    def __init__(self, sc: Scenario, gains: Gains, fid: str, epoch_ns: int = 0) -> None:
+        self.sc, self.id, self.epoch_ns = sc, fid, epoch_ns
         spec = next(f for f in sc.followers if f.id == fid)
         self.obs = discretise_observer(sc.S, sc.dt_s)
         self.K1, self.K2 = np.array(gains.K1)[None], np.array(gains.K2)[None]
@@ -92,14 +92,25 @@ class FollowerCore:
         self.hat = self.eta.copy()
         self.tb = k
         self.seq += 1
-        b = Beacon(self.id, self.seq, k, stamp_ns(k, self.sc.dt_s), tuple(self.eta[0].tolist()),
+        b = Beacon(self.id, self.seq, k, self.epoch_ns + stamp_ns(k, self.sc.dt_s),
+                   tuple(self.eta[0].tolist()),
                    tuple(np.asarray(x, dtype=np.float64)[self.pos].tolist()),
                    trig.REASONS[int(reason)])
         return b
 
-    def hear(self, b: Beacon) -> None:
-        """A beacon to use from the current period on (the caller picks which)."""
-        self.heard[b.agent_id] = _Heard(np.array(b.eta)[None], np.array(b.position), b.seq)
+    def hear(self, b: Beacon, k: int | None = None) -> None:
+        """A beacon to use from period ``k`` on (default: the beacon's own period). An
+        older beacon (realtime: it arrived late) is propagated to ``t_k`` by the hold
+        model, as if it had been held since it was sent."""
+        hat = np.array(b.eta)[None]
+        for _ in range(0 if k is None else k - b.tick):
+            hat = predict(hat, self.obs, self.sc.trigger.hold)
+        self.heard[b.agent_id] = _Heard(hat, np.array(b.position), b.seq)
+
+    def heard_seq(self, agent_id: str) -> int:
+        """Sequence number of the beacon in use from ``agent_id`` (0: none)."""
+        h = self.heard.get(agent_id)
+        return 0 if h is None else h.seq
 
     def hear_leader(self, s: LeaderState) -> None:
         """A leader's state for the current period."""
@@ -110,14 +121,19 @@ class FollowerCore:
         self.heard.pop(agent_id, None)
         self.leaders.pop(agent_id, None)
 
-    def _sender_state(self, s: str) -> tuple[Arr, Arr] | None:
+    def _sender_state(self, s: str, k: int) -> tuple[Arr, Arr] | None:
         if s in self.leader_ids:
             ls = self.leaders.get(s)
-            return None if ls is None else (np.array(ls.v), np.array(ls.position))
+            if ls is None:
+                return None
+            v = np.array(ls.v)[None]
+            for _ in range(k - ls.tick):  # realtime: a late state, held like a beacon
+                v = predict(v, self.obs, self.sc.trigger.hold)
+            return v[0], np.array(ls.position)
         h = self.heard.get(s)
         return None if h is None else (h.hat[0], h.pos)
 
-    def update(self, k: int, x: Arr) -> tuple[Arr, Telemetry]:
+    def update(self, k: int, x: Arr, deadline_misses: int = 0) -> tuple[Arr, Telemetry]:
         """Period k, steps 3-5: weights, coupling, ``u`` (held over the period), and the
         observer advanced to ``t_{k+1}``. Returns ``u`` (m,) and the telemetry record."""
         sc = self.sc
@@ -126,7 +142,7 @@ class FollowerCore:
         if sc.topology.switching == "range":
             gname = f"{sc.topology.graph}@range"
             cands = self.in_edges[sc.topology.graph]
-            states = [self._sender_state(s) for s in cands]
+            states = [self._sender_state(s, k) for s in cands]
             known = np.array([st is not None for st in states])
             spos = np.array([st[1] if st is not None else own_pos[0] + np.inf for st in states])
             if len(cands):
@@ -137,7 +153,7 @@ class FollowerCore:
         else:
             gname = active_graph_name(sc, k)
             cands = self.in_edges[gname]
-            states = [self._sender_state(s) for s in cands]
+            states = [self._sender_state(s, k) for s in cands]
             use = [i for i, st in enumerate(states) if st is not None]
         senders = [cands[i] for i in use]
         hats = np.array([states[i][0] for i in use]).reshape(len(use), sc.n)  # type: ignore[index]
@@ -147,13 +163,12 @@ class FollowerCore:
         w = edge_weights(d, sc.coupling)
         z = coupling_term(hats, self.hat[zeros], w, zeros, 1)
         u = control_input(self.K1, self.K2, x[None], self.eta)
-        tele = Telemetry(self.id, k, stamp_ns(k, sc.dt_s), tuple(x.tolist()),
+        tele = Telemetry(self.id, k, self.epoch_ns + stamp_ns(k, sc.dt_s), tuple(x.tolist()),
                          tuple(u[0].tolist()), tuple(self.eta[0].tolist()), gname,
-                         tuple(zip(senders, w.tolist(), strict=True)))
+                         tuple(zip(senders, w.tolist(), strict=True)), deadline_misses)
         self.eta = observer_step(self.eta, z, sc.gamma, self.obs, sc.trigger.hold)
         self.z_held = predict(z, self.obs, sc.trigger.hold)
         self.hat = predict(self.hat, self.obs, sc.trigger.hold)
         for h in self.heard.values():
             h.hat = predict(h.hat, self.obs, sc.trigger.hold)
-        self.leaders.clear()
         return u[0], tele

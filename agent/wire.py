@@ -14,7 +14,8 @@ Key expressions (and MCAP topics), under a swarm name ``<swarm>``::
     corral/<swarm>/leader/<id>      LeaderState   leader's exosystem state, every tick
     corral/<swarm>/telemetry/<id>   Telemetry     follower's x, u, eta, weights, every tick
     corral/<swarm>/topology         TopologyEvent active graph, on every switch
-    corral/<swarm>/clock            ClockTick     lockstep ticks
+    corral/<swarm>/clock            ClockTick     the clock's word to every agent
+    corral/<swarm>/ack/<id>         Ack           an agent's word to the clock
     corral/<swarm>/alive/<id>       (liveliness token, no payload)
 
 Decoding validates type, shape, finiteness and schema version, and raises
@@ -32,7 +33,10 @@ from typing import Any, ClassVar, Final
 from agent.errors import WireError
 
 __all__ = [
+    "ACK_PHASES",
+    "Ack",
     "Beacon",
+    "CLOCK_PHASES",
     "ClockTick",
     "Dims",
     "LeaderState",
@@ -217,16 +221,25 @@ class TopologyEvent:
         )
 
 
+CLOCK_PHASES: Final = ("trigger", "update", "start", "stop")
+ACK_PHASES: Final = ("hello", "trigger", "done")
+
+
 @dataclass(frozen=True, slots=True)
 class ClockTick:
-    """Lockstep clock: start control period ``tick``; ``seqs`` are the beacon sequence
-    numbers each sender had published when the period was released."""
+    """The clock's word to every agent (``corral/<swarm>/clock``).
+
+    Lockstep: ``trigger`` (tick 0 only: check your trigger at t_0, broadcast, ack);
+    ``update`` (advance period ``tick`` using exactly the beacons numbered ``seqs``, then
+    check the trigger of the next period and ack); ``stop``. Realtime: ``start`` (run
+    period k at wall time ``stamp_ns + k dt``), then ``stop``.
+    """
 
     kind: ClassVar[str] = "clock"
     tick: int
     stamp_ns: int
+    phase: str = "update"
     seqs: tuple[tuple[str, int], ...] = ()
-    stop: bool = False
     schema: int = SCHEMA_VERSION
 
     @classmethod
@@ -234,14 +247,14 @@ class ClockTick:
         raw = obj.get("seqs", {})
         if not isinstance(raw, dict):
             raise WireError("seqs: expected an object of agent id -> sequence number")
-        stop = obj.get("stop", False)
-        if not isinstance(stop, bool):
-            raise WireError("stop: expected a boolean")
+        phase = obj.get("phase")
+        if phase not in CLOCK_PHASES:
+            raise WireError(f"phase: expected one of {CLOCK_PHASES}, found {phase!r}")
         return cls(
             tick=_int(obj.get("tick"), "tick"),
             stamp_ns=_int(obj.get("stamp_ns"), "stamp_ns"),
+            phase=phase,
             seqs=tuple((_ident(k, "seqs key"), _int(v, f"seqs.{k}")) for k, v in raw.items()),
-            stop=stop,
         )
 
     def to_obj(self) -> dict[str, Any]:
@@ -250,9 +263,40 @@ class ClockTick:
         return obj
 
 
-Record = Beacon | LeaderState | Telemetry | TopologyEvent | ClockTick
+@dataclass(frozen=True, slots=True)
+class Ack:
+    """An agent's word to the clock (``corral/<swarm>/ack/<id>``): ``hello`` (subscribed
+    and ready), ``trigger`` (period ``tick``'s trigger checked; ``seq`` is the number of
+    its newest broadcast), ``done`` (last period finished). ``deadline_misses`` counts
+    realtime loop overruns so far."""
+
+    kind: ClassVar[str] = "ack"
+    agent_id: str
+    tick: int
+    seq: int
+    phase: str
+    stamp_ns: int = 0
+    deadline_misses: int = 0
+    schema: int = SCHEMA_VERSION
+
+    @classmethod
+    def from_obj(cls, obj: dict[str, Any], dims: Dims | None = None) -> Ack:
+        phase = obj.get("phase")
+        if phase not in ACK_PHASES:
+            raise WireError(f"phase: expected one of {ACK_PHASES}, found {phase!r}")
+        return cls(
+            agent_id=_ident(obj.get("agent_id"), "agent_id"),
+            tick=_int(obj.get("tick"), "tick"),
+            seq=_int(obj.get("seq"), "seq"),
+            phase=phase,
+            stamp_ns=_int(obj.get("stamp_ns", 0), "stamp_ns"),
+            deadline_misses=_int(obj.get("deadline_misses", 0), "deadline_misses"),
+        )
+
+
+Record = Beacon | LeaderState | Telemetry | TopologyEvent | ClockTick | Ack
 _TYPES: Final[dict[str, type[Record]]] = {
-    t.kind: t for t in (Beacon, LeaderState, Telemetry, TopologyEvent, ClockTick)
+    t.kind: t for t in (Beacon, LeaderState, Telemetry, TopologyEvent, ClockTick, Ack)
 }
 
 
@@ -348,8 +392,16 @@ _SCHEMAS: Final[dict[str, dict[str, Any]]] = {
     "clock": {
         "tick": {"type": "integer"},
         "stamp_ns": {"type": "integer"},
+        "phase": {"type": "string", "enum": list(CLOCK_PHASES)},
         "seqs": {"type": "object", "additionalProperties": {"type": "integer"}},
-        "stop": {"type": "boolean"},
+    },
+    "ack": {
+        "agent_id": {"type": "string"},
+        "tick": {"type": "integer"},
+        "seq": {"type": "integer"},
+        "phase": {"type": "string", "enum": list(ACK_PHASES)},
+        "stamp_ns": {"type": "integer"},
+        "deadline_misses": {"type": "integer"},
     },
 }
 
@@ -366,7 +418,7 @@ def json_schema(kind: str) -> dict[str, Any]:
     }
 
 
-_KINDS_WITH_ID: Final = ("beacon", "leader", "telemetry", "alive", "cmd")
+_KINDS_WITH_ID: Final = ("beacon", "leader", "telemetry", "ack", "alive", "cmd")
 _KINDS_WITHOUT_ID: Final = ("topology", "clock")
 
 

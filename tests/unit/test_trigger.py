@@ -40,13 +40,15 @@ def test_periodic_bounds_every_rule(rule: str, sigma: float, eps0: float, hold: 
                    f"trigger.hold={hold}"]) <= periodic
 
 
-@settings(max_examples=10, deadline=None)
-@given(st.sampled_from(["relative", "mixed"]), st.floats(0.01, 0.5), st.floats(0.001, 0.1),
-       st.sampled_from(["fixed", "variable"]))
-def test_model_hold_never_needs_more_events_than_zoh(rule: str, sigma: float, eps0: float,
-                                                      law: str) -> None:
+@settings(max_examples=12, deadline=None)
+@given(st.sampled_from(["relative", "mixed"]), st.floats(0.0, 1.0), st.floats(0.0, 0.1))
+def test_model_hold_never_needs_more_events_than_zoh(rule: str, sigma: float, eps0: float) -> None:
+    """With a fixed graph and fixed weights the model prediction is exact once the
+    observers agree, so it never needs more events. (With variable coupling the weights
+    move with the agents and the prediction is no longer exact: hypothesis finds cases
+    with a few more model-hold events, e.g. relative, sigma 0.44.)"""
     common = ["topology.switching=fixed", f"trigger.rule={rule}", f"trigger.sigma={sigma}",
-              f"trigger.eps0={eps0}", f"coupling.law={law}"]
+              f"trigger.eps0={eps0}", "coupling.law=fixed"]
     assert _count([*common, "trigger.hold=model"]) <= _count([*common, "trigger.hold=zoh"])
 
 

@@ -1,0 +1,404 @@
+"""Agents and the clock as processes on a bus: what ``corral agent`` and ``corral clock`` run.
+
+Lockstep protocol (docs/design.md, "Lockstep"), one clock and N agents::
+
+    agent  -> ack/<id>  hello                      subscribed, alive token declared
+    clock  -> clock     trigger(0)                 once every expected agent said hello
+    agent  -> beacon/leader, then ack trigger(k, seq)
+    clock  -> clock     update(k, seqs)            once every live agent acked trigger(k)
+    agent  waits for exactly the beacons numbered seqs, advances period k, publishes
+           telemetry, checks the trigger of period k+1 and acks it (or acks done)
+    clock  -> clock     stop                       once every live agent is done
+
+What an agent uses in period k is fixed by ``seqs`` -- numbers its senders chose
+deterministically -- not by the order in which messages arrive, so a lockstep run is
+deterministic and equals ``corral sim``. Realtime: the clock publishes ``start`` with a
+wall-clock epoch and every agent runs period k at ``epoch + k dt``, using whatever it has
+heard by then.
+
+Bus callbacks only hand records to an :class:`Inbox`; one loop per process owns the
+agent's state.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from agent.bus import Bus
+from agent.core import FollowerCore, LeaderCore
+from agent.errors import CorralError, PlantError, WireError
+from agent.plant import open_plant
+from agent.scenario import Scenario
+from agent.synthesis import synthesise_follower
+from agent.topology import stamp_ns
+from agent.wire import Ack, Beacon, ClockTick, Dims, LeaderState, Record, decode, encode, key, parse_key
+
+__all__ = ["Inbox", "RunStats", "run_clock", "run_follower", "run_leader"]
+
+_log = logging.getLogger("corral.runtime")
+
+#: how long an agent waits for the clock or for a beacon before giving up
+WAIT_S = 30.0
+
+
+class RuntimeFault(CorralError, RuntimeError):
+    """The run cannot go on (clock gone, a beacon never came)."""
+
+
+@dataclass
+class RunStats:
+    ticks: int = 0
+    broadcasts: int = 0
+    deadline_misses: int = 0
+    rejected: int = 0
+
+
+class Inbox:
+    """Records from bus callbacks, for one owning loop. Thread-safe.
+
+    Keeps the last few beacons of each sender by sequence number (lockstep asks for an
+    exact one), the newest state of each leader, clock messages in order, acks, and
+    liveliness changes. Payloads that do not decode are counted and dropped.
+    """
+
+    def __init__(self, dims: Dims | None = None, keep: int = 4) -> None:
+        self.dims, self.keep = dims, keep
+        self.cond = threading.Condition()
+        self.beacons: dict[str, dict[int, Beacon]] = {}
+        self.leaders: dict[str, dict[int, LeaderState]] = {}
+        self.clock: deque[ClockTick] = deque()
+        self.acks: dict[str, Ack] = {}
+        self.alive: set[str] = set()
+        self.gone: set[str] = set()  # seen alive, then left (and not back)
+        self.left: deque[str] = deque()
+        self.rejected = 0
+        self.last_rejection = ""
+
+    def _decode(self, k: str, payload: bytes) -> tuple[str | None, Record] | None:
+        try:
+            _swarm, kind, sender = parse_key(k)
+            rec = decode(kind, payload, self.dims)
+            if sender is not None and getattr(rec, "agent_id", sender) != sender:
+                raise WireError(f"agent_id differs from the key's {sender!r}")
+            return sender, rec
+        except WireError as exc:
+            with self.cond:
+                self.rejected += 1
+                self.last_rejection = f"{k}: {exc}"
+            return None
+
+    def on_message(self, k: str, payload: bytes) -> None:
+        got = self._decode(k, payload)
+        if got is None:
+            return
+        sender, rec = got
+        with self.cond:
+            if isinstance(rec, Beacon):
+                per = self.beacons.setdefault(rec.agent_id, {})
+                per[rec.seq] = rec
+                while len(per) > self.keep:
+                    del per[min(per)]
+            elif isinstance(rec, LeaderState):
+                per_l = self.leaders.setdefault(rec.agent_id, {})
+                per_l[rec.tick] = rec
+                while len(per_l) > self.keep:
+                    del per_l[min(per_l)]
+            elif isinstance(rec, ClockTick):
+                self.clock.append(rec)
+            elif isinstance(rec, Ack) and sender is not None:
+                self.acks[sender] = rec
+            self.cond.notify_all()
+
+    def on_alive(self, k: str, joined: bool) -> None:
+        agent_id = k.rsplit("/", 1)[-1]
+        with self.cond:
+            if joined:
+                self.alive.add(agent_id)
+                self.gone.discard(agent_id)
+            else:
+                self.alive.discard(agent_id)
+                self.gone.add(agent_id)
+                self.left.append(agent_id)
+            self.cond.notify_all()
+
+    def wait(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
+        with self.cond:
+            return self.cond.wait_for(predicate, timeout=timeout_s)
+
+    def next_clock(self, timeout_s: float = WAIT_S) -> ClockTick:
+        with self.cond:
+            if not self.cond.wait_for(lambda: bool(self.clock), timeout=timeout_s):
+                raise RuntimeFault(f"no word from the clock for {timeout_s:g} s")
+            return self.clock.popleft()
+
+
+def _join(bus: Bus, swarm: str, inbox: Inbox, agent_id: str, hello_timeout_s: float = 120.0) -> None:
+    """Subscribe to the clock, declare liveliness, and say hello until the clock speaks
+    (the clock may start after us, and a hello sent before it subscribed is lost)."""
+    bus.subscribe(key(swarm, "clock"), inbox.on_message)
+    bus.watch_alive(f"corral/{swarm}/alive/*", inbox.on_alive)
+    bus.declare_alive(key(swarm, "alive", agent_id))
+    hello = encode(Ack(agent_id, 0, 0, "hello"))
+    deadline = time.monotonic() + hello_timeout_s
+    while True:
+        bus.publish(key(swarm, "ack", agent_id), hello)
+        if inbox.wait(lambda: bool(inbox.clock), 0.2):
+            return
+        if time.monotonic() > deadline:
+            raise RuntimeFault(f"{agent_id}: no clock appeared in {hello_timeout_s:g} s")
+
+
+def run_follower(sc: Scenario, fid: str, bus: Bus, plant_uri: str | None = None,
+                 clock: str = "lockstep", speed: float = 1.0) -> RunStats:
+    """Run follower ``fid`` until the clock says stop. Blocks; owns the plant."""
+    spec = next(f for f in sc.followers if f.id == fid)
+    gains = synthesise_follower(spec, sc.S)
+    swarm, stats = sc.swarm, RunStats()
+    inbox = Inbox(Dims(eta=sc.n, position=len(sc.position)))
+    with open_plant(plant_uri or spec.plant, spec, sc.dt_s) as plant:
+        bus.subscribe(f"corral/{swarm}/beacon/*", inbox.on_message)
+        bus.subscribe(f"corral/{swarm}/leader/*", inbox.on_message)
+        _join(bus, swarm, inbox, fid)
+        publish = bus.publish
+        if clock == "lockstep":
+            _follower_lockstep(sc, fid, gains, plant, inbox, publish, stats)
+        else:
+            _follower_realtime(sc, fid, gains, plant, inbox, publish, stats, speed)
+    stats.rejected = inbox.rejected
+    return stats
+
+
+def _follower_lockstep(sc, fid, gains, plant, inbox, publish, stats):  # type: ignore[no-untyped-def]
+    swarm = sc.swarm
+    core = FollowerCore(sc, gains, fid)
+    senders = core.senders
+    leaders = set(sc.leader_ids)
+
+    def trigger(k: int) -> None:
+        b = core.trigger(k, plant.state())
+        if b is not None:
+            stats.broadcasts += 1
+            publish(key(swarm, "beacon", fid), encode(b))
+        publish(key(swarm, "ack", fid), encode(Ack(fid, k, core.seq, "trigger")))
+
+    while True:
+        msg = inbox.next_clock()
+        if msg.phase == "stop":
+            return
+        if msg.phase == "trigger":
+            trigger(msg.tick)
+            continue
+        if msg.phase != "update":
+            continue
+        k, seqs = msg.tick, dict(msg.seqs)
+        for gone in senders - seqs.keys():
+            core.forget(gone)
+        need = [(s, q) for s, q in seqs.items() if s in senders and s not in leaders
+                and q > 0 and core.heard_seq(s) != q]
+        lead = [s for s in seqs if s in leaders and s in senders]
+
+        def ready() -> bool:
+            return (all(q in inbox.beacons.get(s, {}) for s, q in need)
+                    and all(k in inbox.leaders.get(s, {}) for s in lead))
+
+        if not inbox.wait(ready, WAIT_S):
+            raise RuntimeFault(f"{fid}: period {k}: beacons {need} did not arrive in {WAIT_S:g} s")
+        with inbox.cond:
+            beacons = [inbox.beacons[s][q] for s, q in need]
+            states = [inbox.leaders[s][k] for s in lead]
+        for b in beacons:
+            core.hear(b)
+        for ls in states:
+            core.hear_leader(ls)
+        x = plant.state()
+        u, tele = core.update(k, x)
+        _check_input(fid, u)
+        plant.apply(u)
+        publish(key(swarm, "telemetry", fid), encode(tele))
+        stats.ticks += 1
+        if k + 1 < sc.ticks:
+            trigger(k + 1)
+        else:
+            publish(key(swarm, "ack", fid), encode(Ack(fid, k, core.seq, "done")))
+
+
+def _check_input(fid: str, u: np.ndarray) -> None:
+    if not np.all(np.isfinite(u)):
+        raise PlantError(f"{fid}: controller output is not finite ({u.tolist()}); not applied")
+
+
+def _wait_start(inbox: Inbox) -> ClockTick:
+    while True:
+        msg = inbox.next_clock()
+        if msg.phase in ("start", "stop"):
+            return msg
+
+
+def _sleep_until(t_ns: int) -> None:
+    while True:
+        left = t_ns - time.time_ns()
+        if left <= 0:
+            return
+        time.sleep(min(left, 50_000_000) / 1e9 if left > 2_000_000 else left / 2e9)
+
+
+def _follower_realtime(sc, fid, gains, plant, inbox, publish, stats, speed):  # type: ignore[no-untyped-def]
+    swarm = sc.swarm
+    start = _wait_start(inbox)
+    if start.phase == "stop":
+        return
+    epoch, period_ns = start.stamp_ns, round(sc.dt_s * 1e9 / speed)
+    core = FollowerCore(sc, gains, fid, epoch_ns=epoch)
+    for k in range(sc.ticks):
+        due = epoch + k * period_ns
+        _sleep_until(due)
+        if time.time_ns() > due + period_ns:
+            stats.deadline_misses += 1
+        if inbox.clock and any(m.phase == "stop" for m in inbox.clock):
+            break
+        with inbox.cond:
+            for gone in list(inbox.left):
+                core.forget(gone)
+            inbox.left.clear()
+            fresh = [max(per.values(), key=lambda b: b.seq) for s, per in inbox.beacons.items()
+                     if per and s != fid]
+            states = [per_l[max(per_l)] for per_l in inbox.leaders.values() if per_l]
+        for b in fresh:
+            if b.seq != core.heard_seq(b.agent_id) and b.tick <= k:
+                core.hear(b, k)
+        for ls in states:
+            if ls.tick <= k:
+                core.hear_leader(ls)
+        x = plant.state()
+        b = core.trigger(k, x)
+        if b is not None:
+            stats.broadcasts += 1
+            publish(key(swarm, "beacon", fid), encode(b))
+        u, tele = core.update(k, x, stats.deadline_misses)
+        _check_input(fid, u)
+        plant.apply(u)
+        publish(key(swarm, "telemetry", fid), encode(tele))
+        stats.ticks += 1
+    publish(key(swarm, "ack", fid), encode(Ack(fid, stats.ticks, core.seq, "done", 0,
+                                               stats.deadline_misses)))
+    _wait_stop(inbox)
+
+
+def _wait_stop(inbox: Inbox) -> None:
+    while True:
+        try:
+            if inbox.next_clock(timeout_s=10.0).phase == "stop":
+                return
+        except RuntimeFault:
+            return
+
+
+def run_leader(sc: Scenario, lid: str, bus: Bus, clock: str = "lockstep",
+               speed: float = 1.0) -> RunStats:
+    """Run leader ``lid`` (the exosystem) until the clock says stop. Blocks."""
+    swarm, stats = sc.swarm, RunStats()
+    inbox = Inbox()
+    _join(bus, swarm, inbox, lid)
+    publish = bus.publish
+    if clock == "lockstep":
+        core = LeaderCore(sc, lid)
+
+        def announce(k: int) -> None:
+            publish(key(swarm, "leader", lid), encode(core.state(k)))
+            publish(key(swarm, "ack", lid), encode(Ack(lid, k, k + 1, "trigger")))
+
+        while True:
+            msg = inbox.next_clock()
+            if msg.phase == "stop":
+                break
+            if msg.phase == "trigger":
+                announce(msg.tick)
+            elif msg.phase == "update":
+                core.advance()
+                stats.ticks += 1
+                if msg.tick + 1 < sc.ticks:
+                    announce(msg.tick + 1)
+                else:
+                    publish(key(swarm, "ack", lid), encode(Ack(lid, msg.tick, msg.tick + 1, "done")))
+        return stats
+    start = _wait_start(inbox)
+    if start.phase == "stop":
+        return stats
+    core = LeaderCore(sc, lid, epoch_ns=start.stamp_ns)
+    period_ns = round(sc.dt_s * 1e9 / speed)
+    for k in range(sc.ticks):
+        due = start.stamp_ns + k * period_ns
+        _sleep_until(due)
+        if time.time_ns() > due + period_ns:
+            stats.deadline_misses += 1
+        publish(key(swarm, "leader", lid), encode(core.state(k)))
+        core.advance()
+        stats.ticks += 1
+    publish(key(swarm, "ack", lid), encode(Ack(lid, stats.ticks, stats.ticks, "done", 0,
+                                               stats.deadline_misses)))
+    _wait_stop(inbox)
+    return stats
+
+
+def run_clock(sc: Scenario, bus: Bus, clock: str = "lockstep", expect: tuple[str, ...] = (),
+              speed: float | None = None, on_tick: Callable[[ClockTick], None] | None = None,
+              hello_timeout_s: float = 120.0) -> int:
+    """Drive a swarm: wait for every agent (and ``expect``, e.g. the recorder) to say
+    hello, then release periods (lockstep) or publish the start (realtime); return the
+    number of periods run. An agent whose liveliness goes is no longer waited for."""
+    swarm = sc.swarm
+    agents = set(sc.follower_ids) | set(sc.leader_ids)
+    inbox = Inbox()
+    bus.subscribe(f"corral/{swarm}/ack/*", inbox.on_message)
+    bus.watch_alive(f"corral/{swarm}/alive/*", inbox.on_alive)
+    bus.declare_alive(key(swarm, "alive", "clock"))
+    everyone = agents | set(expect)
+    if not inbox.wait(lambda: everyone <= {a for a, r in inbox.acks.items() if r.phase == "hello"},
+                      hello_timeout_s):
+        missing = sorted(everyone - set(inbox.acks))
+        raise RuntimeFault(f"clock: no hello from {', '.join(missing)} in {hello_timeout_s:g} s")
+    chan = key(swarm, "clock")
+
+    def send(msg: ClockTick) -> None:
+        bus.publish(chan, encode(msg))
+        if on_tick is not None:
+            on_tick(msg)
+
+    def live() -> set[str]:
+        with inbox.cond:
+            return agents - inbox.gone
+
+    if clock == "realtime":
+        epoch = time.time_ns() + 500_000_000
+        send(ClockTick(0, epoch, "start"))
+        limit = sc.duration_s / (speed or 1.0) + 30.0
+        inbox.wait(lambda: all(inbox.acks[a].phase == "done" for a in live()), limit)
+        send(ClockTick(sc.ticks, time.time_ns(), "stop"))
+        return sc.ticks
+    t0 = time.perf_counter()
+    send(ClockTick(0, 0, "trigger"))
+    for k in range(sc.ticks):
+        def acked(k: int = k) -> bool:
+            return all(inbox.acks[a].phase != "hello" and inbox.acks[a].tick >= k
+                       for a in live())
+
+        if not inbox.wait(acked, WAIT_S):
+            late = sorted(a for a in live() if inbox.acks[a].tick < k)
+            raise RuntimeFault(f"clock: period {k}: no ack from {', '.join(late)}")
+        if speed:
+            delay = t0 + k * sc.dt_s / speed - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+        with inbox.cond:
+            seqs = tuple(sorted((a, inbox.acks[a].seq) for a in agents - inbox.gone))
+        send(ClockTick(k, stamp_ns(k, sc.dt_s), "update", seqs))
+    inbox.wait(lambda: all(inbox.acks[a].phase == "done" for a in live()), WAIT_S)
+    send(ClockTick(sc.ticks, stamp_ns(sc.ticks, sc.dt_s), "stop"))
+    return sc.ticks

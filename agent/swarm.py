@@ -1,0 +1,216 @@
+"""``corral swarm``: one OS process per agent, a clock and a recorder, on loopback.
+
+The launcher validates the scenario first (nothing starts on bad input), then opens
+its own Zenoh session in router mode on ``tcp/127.0.0.1:<free port>`` -- the embedded
+hub, so no router or configuration is needed -- and starts the children as Zenoh
+clients of it, multicast scouting off: nothing leaves loopback and a second swarm on
+the same machine has its own hub. Each child's output goes to ``DIR/logs/<name>.log``.
+
+A child that dies is reported with its exit code and the last lines of its log, and
+the others are stopped; Ctrl-C stops every child (the recorder closes its file first);
+no child is left running on any path out of :func:`run_swarm`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+from agent.errors import CorralError
+from agent.scenario import Scenario
+from agent.wire import ClockTick, WireError, decode, key
+
+__all__ = ["Child", "SwarmResult", "hub_configs", "run_swarm"]
+
+STOP_TIMEOUT_S = 10.0
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    log_path: Path
+    proc: subprocess.Popen[bytes] | None = None
+    log: IO[bytes] | None = None
+
+    def start(self, env: dict[str, str]) -> None:
+        self.log = open(self.log_path, "wb")  # noqa: SIM115 (closed in finish)
+        self.proc = subprocess.Popen(self.argv, stdout=self.log, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, env=env)
+
+    def tail(self, lines: int = 8) -> str:
+        try:
+            text = self.log_path.read_text(errors="replace").splitlines()
+        except OSError:
+            return ""
+        return "\n".join(f"    {line}" for line in text[-lines:])
+
+    def finish(self) -> None:
+        if self.log is not None:
+            self.log.close()
+
+
+@dataclass
+class SwarmResult:
+    session: Path
+    ticks: int = 0
+    broadcasts: int = 0
+    wall_s: float = 0.0
+    exit_codes: dict[str, int] = field(default_factory=dict)
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def hub_configs(out: Path, port: int) -> tuple[Path, Path]:
+    """Write the hub's (router) and the children's (client) Zenoh configs into ``out``."""
+    endpoint = f"tcp/127.0.0.1:{port}"
+    no_scouting = {"multicast": {"enabled": False}, "gossip": {"enabled": False}}
+    router = {"mode": "router", "listen": {"endpoints": [endpoint]}, "scouting": no_scouting}
+    client = {"mode": "client", "connect": {"endpoints": [endpoint]}, "scouting": no_scouting}
+    rp, cp = out / "zenoh-hub.json5", out / "zenoh-client.json5"
+    rp.write_text(json.dumps(router, indent=2) + "\n")
+    cp.write_text(json.dumps(client, indent=2) + "\n")
+    return rp, cp
+
+
+def run_swarm(sc: Scenario, scenario_path: str, overrides: Sequence[str], out: Path,
+              clock: str = "lockstep", speed: float | None = None,
+              plants: dict[str, str] | None = None, progress: bool = False) -> SwarmResult:
+    """Run the swarm to the end; raises CorralError (after stopping every child) if a
+    child fails. The session is at ``out/session.mcap``."""
+    from agent.bus import ZenohBus, ZenohOptions
+
+    logs = out / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    port = _free_port()
+    hub_cfg, client_cfg = hub_configs(out, port)
+    session = out / "session.mcap"
+    common = [scenario_path, *[a for o in overrides for a in ("--set", o)],
+              "--clock", clock, "--config", str(client_cfg)]
+    if speed:
+        common += ["--speed", repr(speed)]
+    cli = [sys.executable, "-m", "agent.cli"]
+    children = [Child("recorder", [*cli, "record", *common, "--out", str(session)],
+                      logs / "recorder.log")]
+    for ld in sc.leaders:
+        children.append(Child(ld.id, [*cli, "agent", *common, "--id", ld.id], logs / f"{ld.id}.log"))
+    for f in sc.followers:
+        extra = ["--plant", plants[f.id]] if plants and f.id in plants else []
+        children.append(Child(f.id, [*cli, "agent", *common, "--id", f.id, *extra],
+                              logs / f"{f.id}.log"))
+    clock_child = Child("clock", [*cli, "clock", *common, "--expect", "recorder"],
+                        logs / "clock.log")
+    children.append(clock_child)
+    env = dict(os.environ)
+    env["PYTHONUNBUFFERED"] = "1"
+    result = SwarmResult(session)
+    lock = threading.Lock()
+    followers = set(sc.follower_ids)
+    bar = _Bar(sc.ticks, progress)
+
+    def on_clock(_k: str, payload: bytes) -> None:
+        try:
+            msg = decode("clock", payload)
+        except WireError:
+            return
+        if isinstance(msg, ClockTick) and msg.phase == "update":
+            with lock:
+                result.ticks = msg.tick + 1
+                result.broadcasts = sum(q for a, q in msg.seqs if a in followers)
+            bar.update(result.ticks, result.broadcasts)
+
+    t0 = time.perf_counter()
+    with ZenohBus(ZenohOptions(config_file=hub_cfg)) as hub:
+        hub.subscribe(key(sc.swarm, "clock"), on_clock)
+        try:
+            for c in children:
+                c.start(env)
+            _supervise(children, clock_child)
+        except KeyboardInterrupt:
+            _stop_all(children)
+            raise
+        finally:
+            _stop_all(children)
+            for c in children:
+                c.finish()
+                if c.proc is not None and c.proc.returncode is not None:
+                    result.exit_codes[c.name] = c.proc.returncode
+            bar.close()
+    result.wall_s = time.perf_counter() - t0
+    return result
+
+
+def _supervise(children: list[Child], clock_child: Child) -> None:
+    """Wait for the clock and the recorder to finish; a failure stops everyone."""
+    recorder = children[0]
+    while True:
+        for c in children:
+            assert c.proc is not None
+            code = c.proc.poll()
+            if code is not None and code != 0:
+                _stop_all(children)
+                raise CorralError(f"{c.name} exited with code {code}; last lines of "
+                                  f"{c.log_path}:\n{c.tail()}")
+        assert clock_child.proc is not None and recorder.proc is not None
+        if clock_child.proc.returncode == 0 and recorder.proc.poll() == 0:
+            return
+        time.sleep(0.05)
+
+
+def _stop_all(children: list[Child]) -> None:
+    """SIGINT to every child still running (the recorder last, so it records the rest),
+    then SIGKILL whatever has not exited in time."""
+    running = [c for c in children if c.proc is not None and c.proc.poll() is None]
+    order = [c for c in running if c.name != "recorder"] + [c for c in running if c.name == "recorder"]
+    for c in order:
+        assert c.proc is not None
+        c.proc.send_signal(signal.SIGINT)
+    deadline = time.monotonic() + STOP_TIMEOUT_S
+    for c in order:
+        assert c.proc is not None
+        try:
+            c.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            c.proc.kill()
+            c.proc.wait()
+
+
+class _Bar:
+    """A rich progress bar of simulated time, ticks per second and broadcasts."""
+
+    def __init__(self, total: int, enabled: bool) -> None:
+        self.prog = None
+        if not enabled:
+            return
+        from rich.progress import BarColumn, Progress, TextColumn
+
+        self.prog = Progress(TextColumn("swarm"), BarColumn(),
+                             TextColumn("{task.completed}/{task.total} ticks"),
+                             TextColumn("{task.fields[rate]:.0f} ticks/s"),
+                             TextColumn("{task.fields[bcast]} broadcasts"), transient=True)
+        self.task = self.prog.add_task("swarm", total=total, rate=0.0, bcast=0)
+        self.t0 = time.perf_counter()
+        self.prog.start()
+
+    def update(self, ticks: int, broadcasts: int) -> None:
+        if self.prog is not None and (ticks % 20 == 0):
+            rate = ticks / max(1e-9, time.perf_counter() - self.t0)
+            self.prog.update(self.task, completed=ticks, rate=rate, bcast=broadcasts)
+
+    def close(self) -> None:
+        if self.prog is not None:
+            self.prog.stop()

@@ -1,0 +1,339 @@
+"""Run summary, computed from the session file alone.
+
+The same code summarises every kind of run (in-process sim, lockstep, realtime): it
+reads the MCAP file, aligns telemetry and leader states by ``tick``, and computes the
+containment metrics of :mod:`agent.metrics`. A tick counts when every follower's
+telemetry and every leader's state for it were recorded; others are counted as
+incomplete and left out. Times are seconds from the first complete tick.
+
+JSON output never holds NaN: what cannot be computed is ``null``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agent import metrics
+from agent.errors import SessionError
+from agent.wire import Beacon, LeaderState, Telemetry, TopologyEvent
+from bridge.session import Session, SessionMeta, read_session
+
+__all__ = [
+    "Series",
+    "load_series",
+    "summarize",
+    "summarize_session",
+    "summary_json",
+    "write_summary",
+]
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class Series:
+    """The time series of a session, one row per complete tick.
+
+    ``t`` (T,) s; ``ticks`` (T,); ``x`` (T, p, nx), ``eta`` (T, p, nv), ``u`` (T, p, nu)
+    per follower; ``v`` (T, q, nv) per leader; ``graphs`` (T,) the graph the first
+    follower used; ``w`` (T, p, q) the containment target from that tick's recorded
+    weights (NaN where the weights leave a follower unreached); ``events`` the beacon
+    times (s) per follower; ``topology`` the (time s, graph) switches.
+    """
+
+    meta: SessionMeta
+    t0_ns: int
+    t: FloatArray
+    ticks: NDArray[np.int64]
+    x: FloatArray
+    eta: FloatArray
+    u: FloatArray
+    v: FloatArray
+    graphs: tuple[str, ...]
+    w: FloatArray
+    events: dict[str, FloatArray]
+    topology: tuple[tuple[float, str], ...]
+    deadline_misses: dict[str, int]
+    n_incomplete_ticks: int
+
+    @property
+    def followers(self) -> tuple[str, ...]:
+        return self.meta.followers
+
+    @property
+    def leaders(self) -> tuple[str, ...]:
+        return self.meta.leaders
+
+    @property
+    def position(self) -> list[int]:
+        return list(self.meta.position)
+
+    def positions(self, which: str) -> FloatArray:
+        """Position components (T, agents, d) of ``"x"``, ``"eta"`` or ``"v"``."""
+        arr: FloatArray = getattr(self, which)
+        if len(arr) == 0:
+            return np.zeros((0, arr.shape[1], len(self.position)))
+        return arr[:, :, self.position]
+
+    def containment_errors(self, which: str = "x") -> FloatArray:
+        """(T,) ``||s - (W ⊗ I) v||`` for ``s`` = ``x`` or ``eta``; on the position
+        components where the state and the exosystem differ in size."""
+        s: FloatArray = getattr(self, which)
+        v = self.v
+        if len(s) == 0:
+            return np.zeros(0)
+        if s.shape[2] != v.shape[2]:
+            s, v = s[:, :, self.position], v[:, :, self.position]
+        target = np.einsum("tpq,tqn->tpn", self.w, v)
+        return np.asarray(np.linalg.norm((s - target).reshape(len(s), -1), axis=1))
+
+    def hull_distances(self, which: str) -> FloatArray:
+        """(T, p) distance of each follower's ``x`` or ``eta`` position to the leaders' hull."""
+        pts = self.positions(which)
+        verts = self.positions("v")
+        t, p, d = pts.shape
+        if t == 0 or verts.shape[1] == 0 or d == 0:
+            return np.full((t, p), np.nan)
+        rows = metrics.hull_distances(pts.reshape(t * p, d), np.repeat(verts, p, axis=0))
+        return rows.reshape(t, p)
+
+
+def load_series(session: Session) -> Series:
+    """Align a session's records by tick into arrays."""
+    meta = session.meta
+    fidx = {f: i for i, f in enumerate(meta.followers)}
+    lidx = {k: i for i, k in enumerate(meta.leaders)}
+    tel: dict[int, dict[int, Telemetry]] = {}
+    lead: dict[int, dict[int, LeaderState]] = {}
+    beacons: dict[str, list[int]] = {f: [] for f in meta.followers}
+    switches: list[tuple[int, str]] = []
+    misses: dict[str, int] = dict.fromkeys(meta.followers, 0)
+    for msg in session.messages:
+        rec = msg.record
+        if isinstance(rec, Telemetry) and rec.agent_id in fidx:
+            tel.setdefault(rec.tick, {}).setdefault(fidx[rec.agent_id], rec)
+            misses[rec.agent_id] = max(misses[rec.agent_id], rec.deadline_misses)
+        elif isinstance(rec, LeaderState) and rec.agent_id in lidx:
+            lead.setdefault(rec.tick, {}).setdefault(lidx[rec.agent_id], rec)
+        elif isinstance(rec, Beacon) and rec.agent_id in beacons:
+            beacons[rec.agent_id].append(rec.stamp_ns)
+        elif isinstance(rec, TopologyEvent):
+            switches.append((rec.stamp_ns, rec.graph))
+    p, q = len(meta.followers), len(meta.leaders)
+    all_ticks = sorted(set(tel) | set(lead))
+    complete = [k for k in all_ticks if len(tel.get(k, {})) == p and len(lead.get(k, {})) == q]
+    complete = _consistent(complete, tel, lead)
+    t_count = len(complete)
+    nx, nu, nv = _dims(complete, tel, lead)
+    if t_count and meta.position and max(meta.position) >= min(nx, nv):
+        raise SessionError(
+            f"{session.path}: position indices {list(meta.position)} do not fit states of "
+            f"size {nx} (x) and {nv} (eta, v)"
+        )
+    x = np.full((t_count, p, nx), np.nan)
+    eta = np.full((t_count, p, nv), np.nan)
+    u = np.full((t_count, p, nu), np.nan)
+    v = np.full((t_count, q, nv), np.nan)
+    w = np.full((t_count, p, q), np.nan)
+    stamps = np.zeros(t_count, dtype=np.int64)
+    graphs: list[str] = []
+    w_cache: dict[tuple[tuple[tuple[str, float], ...], ...], FloatArray] = {}
+    for row, k in enumerate(complete):
+        recs = [tel[k][i] for i in range(p)]
+        for i, r in enumerate(recs):
+            x[row, i], eta[row, i], u[row, i] = r.x, r.eta, r.u
+        for j in range(q):
+            v[row, j] = lead[k][j].v
+        stamps[row] = min(r.stamp_ns for r in recs)
+        graphs.append(recs[0].graph if recs else "")
+        wkey = tuple(r.weights for r in recs)
+        if wkey not in w_cache:
+            w_cache[wkey] = _target(meta, recs)
+        w[row] = w_cache[wkey]
+    t0 = int(stamps[0]) if t_count else (min(lead[k][0].stamp_ns for k in lead) if lead else 0)
+    return Series(
+        meta=meta,
+        t0_ns=t0,
+        t=(stamps - t0) / 1e9,
+        ticks=np.asarray(complete, dtype=np.int64),
+        x=x,
+        eta=eta,
+        u=u,
+        v=v,
+        graphs=tuple(graphs),
+        w=w,
+        events={f: (np.asarray(sorted(s), dtype=np.float64) - t0) / 1e9 for f, s in beacons.items()},
+        topology=tuple(((s - t0) / 1e9, g) for s, g in sorted(switches)),
+        deadline_misses=misses,
+        n_incomplete_ticks=len(all_ticks) - t_count,
+    )
+
+
+def _dims(
+    ticks: list[int], tel: dict[int, dict[int, Telemetry]], lead: dict[int, dict[int, LeaderState]]
+) -> tuple[int, int, int]:
+    if not ticks:
+        return 0, 0, 0
+    r = tel[ticks[0]][0] if tel[ticks[0]] else None
+    nv = len(lead[ticks[0]][0].v) if lead[ticks[0]] else (len(r.eta) if r else 0)
+    return (len(r.x), len(r.u), nv) if r else (0, 0, nv)
+
+
+def _consistent(
+    ticks: list[int], tel: dict[int, dict[int, Telemetry]], lead: dict[int, dict[int, LeaderState]]
+) -> list[int]:
+    """Drop ticks whose vectors differ in length from the first complete tick's."""
+    if not ticks:
+        return ticks
+    nx, nu, nv = _dims(ticks, tel, lead)
+    return [
+        k
+        for k in ticks
+        if all(len(r.x) == nx and len(r.u) == nu and len(r.eta) == nv for r in tel[k].values())
+        and all(len(r.v) == nv for r in lead[k].values())
+    ]
+
+
+def _target(meta: SessionMeta, recs: list[Telemetry]) -> FloatArray:
+    weights = {r.agent_id: dict(r.weights) for r in recs}
+    try:
+        a, b = metrics.weight_matrices(weights, meta.followers, meta.leaders)
+        return metrics.containment_target(a, b)
+    except ValueError:  # GraphError included: no containment target this tick
+        return np.full((len(meta.followers), len(meta.leaders)), np.nan)
+
+
+def _num(value: float | np.floating[Any] | None) -> float | None:
+    if value is None:
+        return None
+    f = float(value)
+    return f if math.isfinite(f) else None
+
+
+def _hull_block(series: Series, which: str) -> tuple[dict[str, dict[str, float | None]], FloatArray]:
+    d = series.hull_distances(which)
+    t = len(series.t)
+    third = d[(2 * t) // 3 :]
+    per = {
+        f: {
+            "final": _num(d[-1, i]) if t else None,
+            "max_last_third": _num(np.max(third[:, i])) if t else None,
+        }
+        for i, f in enumerate(series.followers)
+    }
+    worst = d.max(axis=1) if d.shape[1] else np.zeros(t)
+    return per, worst
+
+
+def _min_pairwise(series: Series) -> float | None:
+    pos = series.positions("x")
+    p = pos.shape[1]
+    if p < 2 or len(pos) == 0:
+        return None
+    ii, jj = np.triu_indices(p, k=1)
+    return _num(np.linalg.norm(pos[:, ii] - pos[:, jj], axis=2).min())
+
+
+def _scenario_name(scenario: dict[str, Any]) -> str | None:
+    for obj in (scenario, scenario.get("scenario")):
+        if isinstance(obj, dict) and isinstance(obj.get("name"), str):
+            return str(obj["name"])
+    return None
+
+
+def summarize_session(session: Session, series: Series | None = None) -> dict[str, Any]:
+    """The summary of a read session (``series`` if already loaded)."""
+    s = series if series is not None else load_series(session)
+    meta = session.meta
+    t_count = len(s.t)
+    dt = meta.dt_s
+    duration = float(s.t[-1] - s.t[0]) + dt if t_count else 0.0
+    err_x = s.containment_errors("x")
+    err_eta = s.containment_errors("eta")
+    hull_x, worst_x = _hull_block(s, "x")
+    hull_eta, worst_eta = _hull_block(s, "eta")
+    counts = {f: len(ev) for f, ev in s.events.items()}
+    p = len(meta.followers)
+    total = sum(counts.values())
+    graphs_used: list[str] = []
+    for g in (*s.graphs, *(g for _, g in s.topology)):
+        if g not in graphs_used:
+            graphs_used.append(g)
+    return {
+        "scenario": _scenario_name(meta.scenario),
+        "swarm": meta.swarm,
+        "clock": meta.clock,
+        "dt_s": dt,
+        "duration_s": duration,
+        "ticks": t_count,
+        "ticks_incomplete": s.n_incomplete_ticks,
+        "followers": list(meta.followers),
+        "leaders": list(meta.leaders),
+        "containment_error_final": _num(err_x[-1]) if t_count else None,
+        "containment_error_eta_final": _num(err_eta[-1]) if t_count else None,
+        "hull_distance_x": hull_x,
+        "hull_distance_eta": hull_eta,
+        "settle_time_s": {
+            "x": metrics.settle_time(s.t, worst_x) if t_count else None,
+            "eta": metrics.settle_time(s.t, worst_eta) if t_count else None,
+        },
+        "iae": _num(metrics.iae(s.t, err_x, dt)) if t_count else None,
+        "broadcasts": counts,
+        "broadcasts_per_follower_per_s": total / (p * duration) if p and duration > 0 else None,
+        "periodic_broadcasts_equivalent": t_count,
+        "broadcast_fraction": total / (p * t_count) if p and t_count else None,
+        "min_inter_event_s": {f: metrics.min_inter_event(ev) for f, ev in s.events.items()},
+        "min_pairwise_distance": _min_pairwise(s),
+        "graphs_used": graphs_used,
+        "topology_switches": len(s.topology),
+        "deadline_misses": dict(s.deadline_misses),
+        "messages_read": session.n_read,
+        "messages_undecodable": session.n_undecodable,
+        "truncated": session.truncated,
+        "problem": session.problem,
+        "parameters": meta.scenario,
+    }
+
+
+def summarize(session_path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read the session file and summarise it (see the module docstring)."""
+    return summarize_session(read_session(session_path))
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, bool | np.bool_):
+        return bool(obj)
+    if isinstance(obj, int | np.integer):
+        return int(obj)
+    if isinstance(obj, float | np.floating):
+        return _num(obj)
+    return obj
+
+
+def summary_json(summary: dict[str, Any]) -> str:
+    """Pretty JSON with every non-finite number as ``null``."""
+    return json.dumps(_jsonable(summary), indent=2, allow_nan=False) + "\n"
+
+
+def write_summary(session_path: str | os.PathLike[str],
+                  out_path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Summarise ``session_path`` into pretty JSON at ``out_path``; returns the summary."""
+    out = Path(out_path)
+    summary = summarize(session_path)
+    try:
+        out.write_text(summary_json(summary))
+    except OSError as exc:
+        raise SessionError(f"{out}: cannot write summary: {exc}") from None
+    return summary
