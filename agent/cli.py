@@ -174,9 +174,10 @@ def cmd_clock(args: argparse.Namespace) -> int:
     sc = _load(args)
     with _bus(args) as bus:
         t0 = time.perf_counter()
-        ticks = run_clock(sc, bus, args.clock, tuple(args.expect or ()), args.speed)
+        ticks, rejected = run_clock(sc, bus, args.clock, tuple(args.expect or ()), args.speed)
         wall = time.perf_counter() - t0
-    print(f"clock: {ticks} periods in {wall:.3f} s ({ticks / max(wall, 1e-9):.0f} ticks/s)")
+    print(f"clock: {ticks} periods in {wall:.3f} s ({ticks / max(wall, 1e-9):.0f} ticks/s), "
+          f"{rejected} payloads rejected")
     return 0
 
 

@@ -38,11 +38,14 @@ class _Heard:
 class LeaderCore:
     """A leader: ``v' = S v``, published at every period start."""
 
-    def __init__(self, sc: Scenario, lid: str, epoch_ns: int = 0) -> None:
+    def __init__(self, sc: Scenario, lid: str, epoch_ns: int = 0, start_tick: int = 0) -> None:
+        """``start_tick`` > 0: a leader restarted mid-run, at v(t_start) = Phi^start v0."""
         self.sc, self.id, self.epoch_ns = sc, lid, epoch_ns
         spec = next(ld for ld in sc.leaders if ld.id == lid)
         self.obs = discretise_observer(sc.S, sc.dt_s)
         self.v: Arr = np.array(spec.v0, dtype=np.float64)[None]
+        for _ in range(start_tick):
+            self.advance()
         self.pos = np.array(sc.position, dtype=np.int64)
 
     def state(self, k: int) -> LeaderState:
@@ -57,15 +60,18 @@ class LeaderCore:
 class FollowerCore:
     """A follower's observer, trigger and control law. ``x`` comes from its plant."""
 
-    def __init__(self, sc: Scenario, gains: Gains, fid: str, epoch_ns: int = 0) -> None:
-        self.sc, self.id, self.epoch_ns = sc, fid, epoch_ns
+    def __init__(self, sc: Scenario, gains: Gains, fid: str, epoch_ns: int = 0,
+                 start_tick: int = 0) -> None:
+        """``start_tick`` > 0: the follower (re)joins a run already in progress; its
+        first trigger check is then an initial broadcast, like t = 0's."""
+        self.sc, self.id, self.epoch_ns, self.start_tick = sc, fid, epoch_ns, start_tick
         spec = next(f for f in sc.followers if f.id == fid)
         self.obs = discretise_observer(sc.S, sc.dt_s)
         self.K1, self.K2 = np.array(gains.K1)[None], np.array(gains.K2)[None]
         self.eta: Arr = np.array(spec.eta0, dtype=np.float64)[None]
         self.hat: Arr = self.eta.copy()  # own last broadcast as neighbours hold it
         self.z_held: Arr = np.zeros_like(self.eta)
-        self.tb = 0
+        self.tb = start_tick
         self.seq = 0
         self.pos = np.array(sc.position, dtype=np.int64)
         self.silence = trig.silence_ticks(sc.trigger, sc.dt_s)
@@ -85,7 +91,7 @@ class FollowerCore:
     def trigger(self, k: int, x: Arr) -> Beacon | None:
         """Period k, step 2: the beacon to broadcast at ``t_k``, if the trigger fires."""
         err = np.linalg.norm(self.hat - self.eta, axis=1)
-        reason = trig.decide(k, err, np.linalg.norm(self.z_held, axis=1),
+        reason = trig.decide(k - self.start_tick, err, np.linalg.norm(self.z_held, axis=1),
                              np.array([k - self.tb]), self.sc.trigger, self.silence)[0]
         if reason == trig.NONE:
             return None

@@ -38,7 +38,7 @@ from agent.plant import open_plant
 from agent.scenario import Scenario
 from agent.synthesis import synthesise_follower
 from agent.topology import stamp_ns
-from agent.wire import Ack, Beacon, ClockTick, Dims, LeaderState, Record, decode, encode, key, parse_key
+from agent.wire import Ack, Beacon, ClockTick, Dims, LeaderState, Record, decode_keyed, encode, key
 
 __all__ = ["Inbox", "RunStats", "run_clock", "run_follower", "run_leader"]
 
@@ -83,10 +83,7 @@ class Inbox:
 
     def _decode(self, k: str, payload: bytes) -> tuple[str | None, Record] | None:
         try:
-            _swarm, kind, sender = parse_key(k)
-            rec = decode(kind, payload, self.dims)
-            if sender is not None and getattr(rec, "agent_id", sender) != sender:
-                raise WireError(f"agent_id differs from the key's {sender!r}")
+            _kind, sender, rec = decode_keyed(k, payload, self.dims)
             return sender, rec
         except WireError as exc:
             with self.cond:
@@ -126,6 +123,10 @@ class Inbox:
                 self.alive.discard(agent_id)
                 self.gone.add(agent_id)
                 self.left.append(agent_id)
+                # a restarted agent numbers its beacons from 1 again
+                self.beacons.pop(agent_id, None)
+                self.leaders.pop(agent_id, None)
+                _log.warning("%s left (liveliness) at %d ns", agent_id, time.time_ns())
             self.cond.notify_all()
 
     def wait(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
@@ -177,11 +178,12 @@ def run_follower(sc: Scenario, fid: str, bus: Bus, plant_uri: str | None = None,
 
 def _follower_lockstep(sc, fid, gains, plant, inbox, publish, stats):  # type: ignore[no-untyped-def]
     swarm = sc.swarm
-    core = FollowerCore(sc, gains, fid)
-    senders = core.senders
+    core: FollowerCore | None = None
+    senders = FollowerCore(sc, gains, fid).senders
     leaders = set(sc.leader_ids)
 
     def trigger(k: int) -> None:
+        assert core is not None
         b = core.trigger(k, plant.state())
         if b is not None:
             stats.broadcasts += 1
@@ -193,9 +195,16 @@ def _follower_lockstep(sc, fid, gains, plant, inbox, publish, stats):  # type: i
         if msg.phase == "stop":
             return
         if msg.phase == "trigger":
+            core = FollowerCore(sc, gains, fid)
             trigger(msg.tick)
             continue
         if msg.phase != "update":
+            continue
+        if core is None:  # joining a run in progress: start with the next period
+            if msg.tick + 1 < sc.ticks:
+                _log.warning("%s: joining at period %d", fid, msg.tick + 1)
+                core = FollowerCore(sc, gains, fid, start_tick=msg.tick + 1)
+                trigger(msg.tick + 1)
             continue
         k, seqs = msg.tick, dict(msg.seqs)
         for gone in senders - seqs.keys():
@@ -309,6 +318,7 @@ def run_leader(sc: Scenario, lid: str, bus: Bus, clock: str = "lockstep",
     publish = bus.publish
     if clock == "lockstep":
         core = LeaderCore(sc, lid)
+        started = False
 
         def announce(k: int) -> None:
             publish(key(swarm, "leader", lid), encode(core.state(k)))
@@ -319,7 +329,13 @@ def run_leader(sc: Scenario, lid: str, bus: Bus, clock: str = "lockstep",
             if msg.phase == "stop":
                 break
             if msg.phase == "trigger":
+                started = True
                 announce(msg.tick)
+            elif msg.phase == "update" and not started:  # restarted mid-run
+                started = True
+                if msg.tick + 1 < sc.ticks:
+                    core = LeaderCore(sc, lid, start_tick=msg.tick + 1)
+                    announce(msg.tick + 1)
             elif msg.phase == "update":
                 core.advance()
                 stats.ticks += 1
@@ -327,6 +343,7 @@ def run_leader(sc: Scenario, lid: str, bus: Bus, clock: str = "lockstep",
                     announce(msg.tick + 1)
                 else:
                     publish(key(swarm, "ack", lid), encode(Ack(lid, msg.tick, msg.tick + 1, "done")))
+        stats.rejected = inbox.rejected
         return stats
     start = _wait_start(inbox)
     if start.phase == "stop":
@@ -344,15 +361,17 @@ def run_leader(sc: Scenario, lid: str, bus: Bus, clock: str = "lockstep",
     publish(key(swarm, "ack", lid), encode(Ack(lid, stats.ticks, stats.ticks, "done", 0,
                                                stats.deadline_misses)))
     _wait_stop(inbox)
+    stats.rejected = inbox.rejected
     return stats
 
 
 def run_clock(sc: Scenario, bus: Bus, clock: str = "lockstep", expect: tuple[str, ...] = (),
               speed: float | None = None, on_tick: Callable[[ClockTick], None] | None = None,
-              hello_timeout_s: float = 120.0) -> int:
+              hello_timeout_s: float = 120.0) -> tuple[int, int]:
     """Drive a swarm: wait for every agent (and ``expect``, e.g. the recorder) to say
     hello, then release periods (lockstep) or publish the start (realtime); return the
-    number of periods run. An agent whose liveliness goes is no longer waited for."""
+    number of periods run and of payloads rejected. An agent whose liveliness goes is
+    no longer waited for."""
     swarm = sc.swarm
     agents = set(sc.follower_ids) | set(sc.leader_ids)
     inbox = Inbox()
@@ -381,24 +400,29 @@ def run_clock(sc: Scenario, bus: Bus, clock: str = "lockstep", expect: tuple[str
         limit = sc.duration_s / (speed or 1.0) + 30.0
         inbox.wait(lambda: all(inbox.acks[a].phase == "done" for a in live()), limit)
         send(ClockTick(sc.ticks, time.time_ns(), "stop"))
-        return sc.ticks
+        return sc.ticks, inbox.rejected
     t0 = time.perf_counter()
     send(ClockTick(0, 0, "trigger"))
     for k in range(sc.ticks):
+        def members(k: int = k) -> set[str]:
+            """Whom period k waits for: every live agent; once running, not those whose
+            last word is hello (restarted; they join at the next update)."""
+            return {a for a in live() if k == 0 or inbox.acks[a].phase != "hello"}
+
         def acked(k: int = k) -> bool:
             return all(inbox.acks[a].phase != "hello" and inbox.acks[a].tick >= k
-                       for a in live())
+                       for a in members())
 
         if not inbox.wait(acked, WAIT_S):
-            late = sorted(a for a in live() if inbox.acks[a].tick < k)
+            late = sorted(a for a in members() if inbox.acks[a].tick < k)
             raise RuntimeFault(f"clock: period {k}: no ack from {', '.join(late)}")
         if speed:
             delay = t0 + k * sc.dt_s / speed - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
         with inbox.cond:
-            seqs = tuple(sorted((a, inbox.acks[a].seq) for a in agents - inbox.gone))
+            seqs = tuple(sorted((a, inbox.acks[a].seq) for a in members()))
         send(ClockTick(k, stamp_ns(k, sc.dt_s), "update", seqs))
-    inbox.wait(lambda: all(inbox.acks[a].phase == "done" for a in live()), WAIT_S)
+    inbox.wait(lambda: all(inbox.acks[a].phase in ("done", "hello") for a in live()), WAIT_S)
     send(ClockTick(sc.ticks, stamp_ns(sc.ticks, sc.dt_s), "stop"))
-    return sc.ticks
+    return sc.ticks, inbox.rejected

@@ -30,7 +30,7 @@ from agent.errors import CorralError
 from agent.scenario import Scenario
 from agent.wire import ClockTick, WireError, decode, key
 
-__all__ = ["Child", "SwarmResult", "hub_configs", "run_swarm"]
+__all__ = ["Child", "SwarmProcesses", "SwarmResult", "hub_configs", "run_swarm"]
 
 STOP_TIMEOUT_S = 10.0
 
@@ -87,37 +87,80 @@ def hub_configs(out: Path, port: int) -> tuple[Path, Path]:
     return rp, cp
 
 
+class SwarmProcesses:
+    """The processes of one swarm around an embedded hub: a context manager that
+    starts the hub on entry and leaves no child running on exit."""
+
+    def __init__(self, sc: Scenario, scenario_path: str, overrides: Sequence[str], out: Path,
+                 clock: str = "lockstep", speed: float | None = None,
+                 plants: dict[str, str] | None = None) -> None:
+        self.sc, self.out = sc, out
+        self.logs = out / "logs"
+        self.logs.mkdir(parents=True, exist_ok=True)
+        self.hub_cfg, self.client_cfg = hub_configs(out, _free_port())
+        self.session = out / "session.mcap"
+        common = [scenario_path, *[a for o in overrides for a in ("--set", o)],
+                  "--clock", clock, "--config", str(self.client_cfg)]
+        if speed:
+            common += ["--speed", repr(speed)]
+        cli = [sys.executable, "-m", "agent.cli"]
+        argv = {"recorder": [*cli, "record", *common, "--out", str(self.session)]}
+        for ld in sc.leaders:
+            argv[ld.id] = [*cli, "agent", *common, "--id", ld.id]
+        for f in sc.followers:
+            extra = ["--plant", plants[f.id]] if plants and f.id in plants else []
+            argv[f.id] = [*cli, "agent", *common, "--id", f.id, *extra]
+        argv["clock"] = [*cli, "clock", *common, "--expect", "recorder"]
+        self.children = {name: Child(name, a, self.logs / f"{name}.log") for name, a in argv.items()}
+        self.env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.hub = None
+
+    def __enter__(self) -> SwarmProcesses:
+        from agent.bus import ZenohBus, ZenohOptions
+
+        self.hub = ZenohBus(ZenohOptions(config_file=self.hub_cfg))
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        try:
+            _stop_all(list(self.children.values()))
+        finally:
+            for c in self.children.values():
+                c.finish()
+            if self.hub is not None:
+                self.hub.close()
+
+    def start(self, names: Sequence[str] | None = None) -> None:
+        for name in names or list(self.children):
+            self.children[name].start(self.env)
+
+    def kill(self, name: str) -> None:
+        """SIGKILL one child and reap it."""
+        proc = self.children[name].proc
+        assert proc is not None
+        proc.kill()
+        proc.wait()
+
+    def restart(self, name: str) -> None:
+        c = self.children[name]
+        c.finish()
+        c.log_path = self.logs / f"{name}.restarted.log"
+        c.start(self.env)
+
+    def supervise(self, ignore: Sequence[str] = ()) -> None:
+        _supervise([c for n, c in self.children.items() if n not in ignore],
+                   self.children["clock"], self.children["recorder"])
+
+    def exit_codes(self) -> dict[str, int | None]:
+        return {n: (c.proc.returncode if c.proc else None) for n, c in self.children.items()}
+
+
 def run_swarm(sc: Scenario, scenario_path: str, overrides: Sequence[str], out: Path,
               clock: str = "lockstep", speed: float | None = None,
               plants: dict[str, str] | None = None, progress: bool = False) -> SwarmResult:
     """Run the swarm to the end; raises CorralError (after stopping every child) if a
     child fails. The session is at ``out/session.mcap``."""
-    from agent.bus import ZenohBus, ZenohOptions
-
-    logs = out / "logs"
-    logs.mkdir(parents=True, exist_ok=True)
-    port = _free_port()
-    hub_cfg, client_cfg = hub_configs(out, port)
-    session = out / "session.mcap"
-    common = [scenario_path, *[a for o in overrides for a in ("--set", o)],
-              "--clock", clock, "--config", str(client_cfg)]
-    if speed:
-        common += ["--speed", repr(speed)]
-    cli = [sys.executable, "-m", "agent.cli"]
-    children = [Child("recorder", [*cli, "record", *common, "--out", str(session)],
-                      logs / "recorder.log")]
-    for ld in sc.leaders:
-        children.append(Child(ld.id, [*cli, "agent", *common, "--id", ld.id], logs / f"{ld.id}.log"))
-    for f in sc.followers:
-        extra = ["--plant", plants[f.id]] if plants and f.id in plants else []
-        children.append(Child(f.id, [*cli, "agent", *common, "--id", f.id, *extra],
-                              logs / f"{f.id}.log"))
-    clock_child = Child("clock", [*cli, "clock", *common, "--expect", "recorder"],
-                        logs / "clock.log")
-    children.append(clock_child)
-    env = dict(os.environ)
-    env["PYTHONUNBUFFERED"] = "1"
-    result = SwarmResult(session)
+    result = SwarmResult(out / "session.mcap")
     lock = threading.Lock()
     followers = set(sc.follower_ids)
     bar = _Bar(sc.ticks, progress)
@@ -134,29 +177,21 @@ def run_swarm(sc: Scenario, scenario_path: str, overrides: Sequence[str], out: P
             bar.update(result.ticks, result.broadcasts)
 
     t0 = time.perf_counter()
-    with ZenohBus(ZenohOptions(config_file=hub_cfg)) as hub:
-        hub.subscribe(key(sc.swarm, "clock"), on_clock)
-        try:
-            for c in children:
-                c.start(env)
-            _supervise(children, clock_child)
-        except KeyboardInterrupt:
-            _stop_all(children)
-            raise
-        finally:
-            _stop_all(children)
-            for c in children:
-                c.finish()
-                if c.proc is not None and c.proc.returncode is not None:
-                    result.exit_codes[c.name] = c.proc.returncode
-            bar.close()
+    try:
+        with SwarmProcesses(sc, scenario_path, overrides, out, clock, speed, plants) as sw:
+            assert sw.hub is not None
+            sw.hub.subscribe(key(sc.swarm, "clock"), on_clock)
+            sw.start()
+            sw.supervise()
+            result.exit_codes = {n: c for n, c in sw.exit_codes().items() if c is not None}
+    finally:
+        bar.close()
     result.wall_s = time.perf_counter() - t0
     return result
 
 
-def _supervise(children: list[Child], clock_child: Child) -> None:
+def _supervise(children: list[Child], clock_child: Child, recorder: Child) -> None:
     """Wait for the clock and the recorder to finish; a failure stops everyone."""
-    recorder = children[0]
     while True:
         for c in children:
             assert c.proc is not None
@@ -167,8 +202,20 @@ def _supervise(children: list[Child], clock_child: Child) -> None:
                                   f"{c.log_path}:\n{c.tail()}")
         assert clock_child.proc is not None and recorder.proc is not None
         if clock_child.proc.returncode == 0 and recorder.proc.poll() == 0:
+            # the run is over: give the agents their moment to exit after the stop
+            deadline = time.monotonic() + STOP_TIMEOUT_S
+            for c in children:
+                assert c.proc is not None
+                try:
+                    c.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    raise CorralError(f"{c.name} did not exit after the clock's stop; last "
+                                      f"lines of {c.log_path}:\n{c.tail()}") from None
+                if c.proc.returncode != 0:
+                    raise CorralError(f"{c.name} exited with code {c.proc.returncode}; last "
+                                      f"lines of {c.log_path}:\n{c.tail()}")
             return
-        time.sleep(0.05)
+        time.sleep(0.05)  # polling child processes; there is no portable wait-for-any
 
 
 def _stop_all(children: list[Child]) -> None:

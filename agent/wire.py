@@ -16,7 +16,7 @@ Key expressions (and MCAP topics), under a swarm name ``<swarm>``::
     corral/<swarm>/topology         TopologyEvent active graph, on every switch
     corral/<swarm>/clock            ClockTick     the clock's word to every agent
     corral/<swarm>/ack/<id>         Ack           an agent's word to the clock
-    corral/<swarm>/alive/<id>       (liveliness token, no payload)
+    corral/<swarm>/alive/<id>       (liveliness token; recorded as Presence)
 
 Decoding validates type, shape, finiteness and schema version, and raises
 :class:`WireError`; callers on a control loop count and drop, they never re-raise.
@@ -41,12 +41,14 @@ __all__ = [
     "Dims",
     "LeaderState",
     "MAX_PAYLOAD_BYTES",
+    "Presence",
     "Record",
     "SCHEMA_VERSION",
     "TRIGGER_REASONS",
     "Telemetry",
     "TopologyEvent",
     "decode",
+    "decode_keyed",
     "encode",
     "json_schema",
     "key",
@@ -294,9 +296,29 @@ class Ack:
         )
 
 
-Record = Beacon | LeaderState | Telemetry | TopologyEvent | ClockTick | Ack
+@dataclass(frozen=True, slots=True)
+class Presence:
+    """Recorded when an agent's liveliness token appears or goes (topic
+    ``corral/<swarm>/alive/<id>``); ``stamp_ns`` is the run's time when it was seen."""
+
+    kind: ClassVar[str] = "presence"
+    agent_id: str
+    alive: bool
+    stamp_ns: int
+    schema: int = SCHEMA_VERSION
+
+    @classmethod
+    def from_obj(cls, obj: dict[str, Any], dims: Dims | None = None) -> Presence:
+        alive = obj.get("alive")
+        if not isinstance(alive, bool):
+            raise WireError("alive: expected a boolean")
+        return cls(_ident(obj.get("agent_id"), "agent_id"), alive,
+                   _int(obj.get("stamp_ns"), "stamp_ns"))
+
+
+Record = Beacon | LeaderState | Telemetry | TopologyEvent | ClockTick | Ack | Presence
 _TYPES: Final[dict[str, type[Record]]] = {
-    t.kind: t for t in (Beacon, LeaderState, Telemetry, TopologyEvent, ClockTick, Ack)
+    t.kind: t for t in (Beacon, LeaderState, Telemetry, TopologyEvent, ClockTick, Ack, Presence)
 }
 
 
@@ -344,9 +366,23 @@ def decode(kind: str, payload: bytes, dims: Dims | None = None) -> Record:
     if not isinstance(obj, dict):
         raise WireError(f"expected a JSON object, found {type(obj).__name__}")
     version = obj.get("schema")
-    if version != SCHEMA_VERSION:
+    if type(version) is not int or version != SCHEMA_VERSION:  # True == 1 in Python
         raise WireError(f"schema version {version!r}, expected {SCHEMA_VERSION}")
     return cls.from_obj(obj, dims)
+
+
+def decode_keyed(k: str, payload: bytes, dims: Dims | None = None) -> tuple[str, str | None, Record]:
+    """Decode a payload received on key expression ``k``: ``(kind, sender, record)``.
+    The kind comes from the key, and a record's ``agent_id`` must be the key's id (an
+    agent publishes only under its own id); raises :class:`WireError`."""
+    _swarm, kind, sender = parse_key(k)
+    if kind == "alive":
+        raise WireError(f"{k}: liveliness keys carry no payload")
+    rec = decode(kind, payload, dims)
+    if sender is not None and getattr(rec, "agent_id", sender) != sender:
+        raise WireError(f"agent_id {getattr(rec, 'agent_id', None)!r} differs from the "
+                        f"key's {sender!r}")
+    return kind, sender, rec
 
 
 def _reject_constant(name: str) -> float:
@@ -383,6 +419,11 @@ _SCHEMAS: Final[dict[str, dict[str, Any]]] = {
         "graph": {"type": "string"},
         "weights": {"type": "object", "additionalProperties": {"type": "number"}},
         "deadline_misses": {"type": "integer"},
+    },
+    "presence": {
+        "agent_id": {"type": "string"},
+        "alive": {"type": "boolean"},
+        "stamp_ns": {"type": "integer"},
     },
     "topology": {
         "tick": {"type": "integer"},

@@ -20,13 +20,14 @@ from pathlib import Path
 
 from agent.bus import Bus
 from agent.errors import WireError
-from agent.wire import Ack, decode, encode, key, parse_key
+from agent.wire import Ack, Dims, Presence, decode, decode_keyed, encode, key
 from bridge.session import SessionMeta, SessionWriter
 
 __all__ = ["RecorderStats", "run_recorder"]
 
 _log = logging.getLogger("corral.recorder")
 RECORDER_ID = "recorder"
+_PRESENCE = "@presence"  # queue tag of liveliness changes (not a key expression)
 
 
 @dataclass
@@ -41,6 +42,8 @@ def run_recorder(bus: Bus, path: Path, meta: SessionMeta, last_tick: int,
     """Record the swarm ``meta.swarm`` to ``path`` until the clock's stop (then drain) or
     ``stop_event``. Blocks; owns the writer."""
     swarm = meta.swarm
+    n = len(meta.scenario.get("exosystem", {}).get("S", [])) or None
+    dims = Dims(x=n, eta=n, position=len(meta.position))
     inbox: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
     stats = RecorderStats()
     stop_event = stop_event or threading.Event()
@@ -48,24 +51,39 @@ def run_recorder(bus: Bus, path: Path, meta: SessionMeta, last_tick: int,
     stopped_at: float | None = None
     with SessionWriter(path, metadata=meta) as writer:
 
+        last_stamp = 0
+        own_ack = key(swarm, "ack", RECORDER_ID)
+
         def take(k: str, payload: bytes) -> str | None:
             """Validate and write one message; its kind, or None if not recorded."""
+            nonlocal last_stamp
+            if k == _PRESENCE:  # stamped with the run's time as the recorder knows it
+                p = decode("presence", payload)
+                assert isinstance(p, Presence)
+                topic = key(swarm, "alive", p.agent_id)
+                writer.write(topic, "presence", last_stamp,
+                             encode(Presence(p.agent_id, p.alive, last_stamp)))
+                return "presence"
+            if k == own_ack:
+                return None
             try:
-                _swarm, kind, sender = parse_key(k)
-                if kind == "ack" and sender == RECORDER_ID:
-                    return None
-                rec = decode(kind, payload)
+                kind, _sender, rec = decode_keyed(k, payload, dims)
             except WireError as exc:
                 stats.rejected += 1
                 stats.last_rejection = f"{k}: {exc}"
                 return None
             writer.write(k, kind, rec.stamp_ns, payload)
             stats.written += 1
+            last_stamp = max(last_stamp, rec.stamp_ns)
             if kind == "telemetry" and rec.tick >= last_tick:  # type: ignore[union-attr]
                 pending.discard(rec.agent_id)  # type: ignore[union-attr]
             return kind
 
+        def on_alive(k: str, joined: bool) -> None:
+            inbox.put((_PRESENCE, encode(Presence(k.rsplit("/", 1)[-1], joined, 0))))
+
         bus.subscribe(f"corral/{swarm}/**", lambda k, p: inbox.put((k, p)))
+        bus.watch_alive(f"corral/{swarm}/alive/*", on_alive)
         bus.declare_alive(key(swarm, "alive", RECORDER_ID))
         hello = encode(Ack(RECORDER_ID, 0, 0, "hello"))
         clock_heard = False
