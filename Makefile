@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/corral sim scenarios/paper.toml --out $(DEMO_OUT) --report
+	$(VENV)/bin/corral swarm scenarios/paper.toml --clock lockstep --out $(DEMO_OUT) --report
 	@echo "report: $(DEMO_OUT)/report.html"
 
 test: $(STAMP)

@@ -30,19 +30,22 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from agent.bus import Bus
 from agent.core import FollowerCore, LeaderCore
 from agent.errors import CorralError, PlantError, WireError
-from agent.plant import open_plant
+from agent.plant import Plant, open_plant
 from agent.scenario import Scenario
-from agent.synthesis import synthesise_follower
+from agent.synthesis import Gains, synthesise_follower
 from agent.topology import stamp_ns
 from agent.wire import Ack, Beacon, ClockTick, Dims, LeaderState, Record, decode_keyed, encode, key
 
 __all__ = ["Inbox", "RunStats", "run_clock", "run_follower", "run_leader"]
 
 _log = logging.getLogger("corral.runtime")
+
+Publish = Callable[[str, bytes], None]
 
 #: how long an agent waits for the clock or for a beacon before giving up
 WAIT_S = 30.0
@@ -176,7 +179,8 @@ def run_follower(sc: Scenario, fid: str, bus: Bus, plant_uri: str | None = None,
     return stats
 
 
-def _follower_lockstep(sc, fid, gains, plant, inbox, publish, stats):  # type: ignore[no-untyped-def]
+def _follower_lockstep(sc: Scenario, fid: str, gains: Gains, plant: Plant, inbox: Inbox,
+                       publish: Publish, stats: RunStats) -> None:
     swarm = sc.swarm
     core: FollowerCore | None = None
     senders = FollowerCore(sc, gains, fid).senders
@@ -213,7 +217,7 @@ def _follower_lockstep(sc, fid, gains, plant, inbox, publish, stats):  # type: i
                 and q > 0 and core.heard_seq(s) != q]
         lead = [s for s in seqs if s in leaders and s in senders]
 
-        def ready() -> bool:
+        def ready(k: int = k, need: list[tuple[str, int]] = need, lead: list[str] = lead) -> bool:
             return (all(q in inbox.beacons.get(s, {}) for s, q in need)
                     and all(k in inbox.leaders.get(s, {}) for s in lead))
 
@@ -238,7 +242,7 @@ def _follower_lockstep(sc, fid, gains, plant, inbox, publish, stats):  # type: i
             publish(key(swarm, "ack", fid), encode(Ack(fid, k, core.seq, "done")))
 
 
-def _check_input(fid: str, u: np.ndarray) -> None:
+def _check_input(fid: str, u: NDArray[np.float64]) -> None:
     if not np.all(np.isfinite(u)):
         raise PlantError(f"{fid}: controller output is not finite ({u.tolist()}); not applied")
 
@@ -258,7 +262,8 @@ def _sleep_until(t_ns: int) -> None:
         time.sleep(min(left, 50_000_000) / 1e9 if left > 2_000_000 else left / 2e9)
 
 
-def _follower_realtime(sc, fid, gains, plant, inbox, publish, stats, speed):  # type: ignore[no-untyped-def]
+def _follower_realtime(sc: Scenario, fid: str, gains: Gains, plant: Plant, inbox: Inbox,
+                       publish: Publish, stats: RunStats, speed: float) -> None:
     swarm = sc.swarm
     start = _wait_start(inbox)
     if start.phase == "stop":
@@ -286,10 +291,10 @@ def _follower_realtime(sc, fid, gains, plant, inbox, publish, stats, speed):  # 
             if ls.tick <= k:
                 core.hear_leader(ls)
         x = plant.state()
-        b = core.trigger(k, x)
-        if b is not None:
+        mine = core.trigger(k, x)
+        if mine is not None:
             stats.broadcasts += 1
-            publish(key(swarm, "beacon", fid), encode(b))
+            publish(key(swarm, "beacon", fid), encode(mine))
         u, tele = core.update(k, x, stats.deadline_misses)
         _check_input(fid, u)
         plant.apply(u)

@@ -129,7 +129,7 @@ class Scenario:
     @property
     def ticks(self) -> int:
         """Number of control periods in the run."""
-        return int(math.floor(self.duration_s / self.dt_s + 1e-9))
+        return math.floor(self.duration_s / self.dt_s + 1e-9)
 
     @property
     def follower_ids(self) -> tuple[str, ...]:
@@ -367,7 +367,7 @@ def scenario_from_dict(raw: dict[str, Any], src: str = "<scenario>") -> Scenario
                          {f.id for f in followers}, {ld.id for ld in leaders})
     top.finish()
 
-    resolved = {
+    resolved: dict[str, Any] = {
         "name": name, "swarm": swarm, "dt_s": dt_s, "duration_s": duration_s,
         "position": list(position), "record_every": record_every,
         "exosystem": {"S": S.tolist()},
@@ -385,8 +385,8 @@ def scenario_from_dict(raw: dict[str, Any], src: str = "<scenario>") -> Scenario
                      "hysteresis": topology.hysteresis,
                      "graphs": {g: [str(e) for e in es] for g, es in topology.graphs.items()}},
     }
-    if resolved["trigger"]["max_silence_s"] is None:
-        del resolved["trigger"]["max_silence_s"]
+    if trigger.max_silence_s is None:
+        resolved["trigger"]["max_silence_s"] = 0  # 0: no heartbeat (see _trigger)
     return Scenario(name, swarm, src, dt_s, duration_s, position, S, tuple(leaders),
                     tuple(followers), gamma, coupling, trigger, topology, record_every, resolved)
 

@@ -24,11 +24,14 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO
+from typing import IO, TYPE_CHECKING
 
-from agent.errors import CorralError
+if TYPE_CHECKING:
+    from agent.bus import ZenohBus
+
+from agent.errors import CorralError, WireError
 from agent.scenario import Scenario
-from agent.wire import ClockTick, WireError, decode, key
+from agent.wire import ClockTick, decode, key
 
 __all__ = ["Child", "SwarmProcesses", "SwarmResult", "hub_configs", "run_swarm"]
 
@@ -113,7 +116,7 @@ class SwarmProcesses:
         argv["clock"] = [*cli, "clock", *common, "--expect", "recorder"]
         self.children = {name: Child(name, a, self.logs / f"{name}.log") for name, a in argv.items()}
         self.env = dict(os.environ, PYTHONUNBUFFERED="1")
-        self.hub = None
+        self.hub: ZenohBus | None = None
 
     def __enter__(self) -> SwarmProcesses:
         from agent.bus import ZenohBus, ZenohOptions

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+from numpy.typing import NDArray
 
 from agent.errors import SynthesisError
 from agent.scenario import FollowerSpec, Matrix, Scenario
@@ -35,7 +36,7 @@ class Gains:
     K1: Matrix
     K2: Matrix
     K1_from_lqr: bool
-    closed_loop_eigs: Matrix  # eigenvalues of A + B K1 (complex)
+    closed_loop_eigs: NDArray[np.complex128]  # eigenvalues of A + B K1
     residual: float  # ||A + B U - S||_F
 
     @property
@@ -68,9 +69,11 @@ def synthesise_follower(f: FollowerSpec, S: Matrix) -> Gains:
             f"{_fmt_eig(eigs[np.argmax(eigs.real)])} (real part must be < 0)"
         )
     K2 = U - K1
-    for arr in (U, K1, K2):
+    U64, K1_64, K2_64 = (np.asarray(a, dtype=np.float64) for a in (U, K1, K2))
+    for arr in (U64, K1_64, K2_64):
         arr.setflags(write=False)
-    return Gains(f.id, U, K1, K2, from_lqr, eigs, residual)
+    return Gains(f.id, U64, K1_64, K2_64, from_lqr, np.asarray(eigs, dtype=np.complex128),
+                 residual)
 
 
 def synthesise(sc: Scenario) -> dict[str, Gains]:

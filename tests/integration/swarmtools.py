@@ -6,9 +6,9 @@ import threading
 from collections.abc import Sequence
 from pathlib import Path
 
+from agent.errors import WireError
 from agent.scenario import load_scenario
 from agent.swarm import SwarmProcesses
-from agent.errors import WireError
 from agent.wire import ClockTick, decode, key
 from tests.conftest import PAPER
 

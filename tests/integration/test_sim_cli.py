@@ -30,7 +30,7 @@ def _sim(tmp: Path, name: str, *overrides: str) -> dict[str, Any]:
 
 def test_paper_reaches_containment_without_switching(tmp_path: Path) -> None:
     s = _sim(tmp_path, "a", "topology.switching=fixed", "trigger.rule=periodic")
-    assert FIELDS <= s.keys()
+    assert s.keys() >= FIELDS
     for fid in ("F1", "F2", "F3", "F4"):
         assert s["hull_distance_eta"][fid]["final"] < 1e-3
         assert s["hull_distance_x"][fid]["final"] < 3e-2

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
 import json
-import os
 import re
 import signal
 import subprocess
@@ -71,7 +71,7 @@ def test_restarted_agent_rejoins(tmp_path: Path) -> None:
     assert all(c == 0 for c in codes.values()), codes
     assert "joining at period" in (sw.logs / "F4.restarted.log").read_text()
     ticks = [t.tick for t in _telemetry(sw.session, "F4")]
-    gap = [b for a, b in zip(ticks, ticks[1:], strict=False) if b != a + 1]
+    gap = [b for a, b in itertools.pairwise(ticks) if b != a + 1]
     assert len(gap) == 1 and ticks[-1] == 799  # one hole, then to the end
     f1 = _telemetry(sw.session, "F1")
     assert "F4" in dict(f1[-1].weights)  # F1 hears F4 again

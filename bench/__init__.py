@@ -1,0 +1,1 @@
+"""Corral's benchmarks: ``python -m bench [--quick] [SECTION ...]`` (``make bench``)."""
