@@ -278,7 +278,7 @@ def _as_array(r: _Reader, key: str, value: Any, shape: tuple[int | None, ...],
 
 
 def _ident(r: _Reader, key: str, value: str) -> str:
-    if not _ID_RE.match(value):
+    if not _ID_RE.fullmatch(value):
         raise r.err(key, f"{value!r} is not a valid id (a letter, then letters, digits, _ or -)")
     return value
 

@@ -34,17 +34,17 @@ from agent.errors import WireError
 
 __all__ = [
     "ACK_PHASES",
+    "CLOCK_PHASES",
+    "MAX_PAYLOAD_BYTES",
+    "SCHEMA_VERSION",
+    "TRIGGER_REASONS",
     "Ack",
     "Beacon",
-    "CLOCK_PHASES",
     "ClockTick",
     "Dims",
     "LeaderState",
-    "MAX_PAYLOAD_BYTES",
     "Presence",
     "Record",
-    "SCHEMA_VERSION",
-    "TRIGGER_REASONS",
     "Telemetry",
     "TopologyEvent",
     "decode",
@@ -69,7 +69,10 @@ def _vec(value: Any, field: str, dim: int | None) -> tuple[float, ...]:
     for item in value:
         if isinstance(item, bool) or not isinstance(item, int | float):
             raise WireError(f"{field}: expected numbers, found {type(item).__name__}")
-        f = float(item)
+        try:
+            f = float(item)
+        except OverflowError:  # a JSON integer of hundreds of digits
+            raise WireError(f"{field}: entry out of range") from None
         if not math.isfinite(f):
             raise WireError(f"{field}: non-finite entry {item!r}")
         out.append(f)
@@ -87,7 +90,7 @@ def _int(value: Any, field: str, minimum: int = 0) -> int:
 
 
 def _ident(value: Any, field: str) -> str:
-    if not isinstance(value, str) or not _ID_RE.match(value):
+    if not isinstance(value, str) or not _ID_RE.fullmatch(value):
         raise WireError(f"{field}: expected an agent id, found {value!r}")
     return value
 
@@ -360,7 +363,7 @@ def decode(kind: str, payload: bytes, dims: Dims | None = None) -> Record:
     if len(payload) > MAX_PAYLOAD_BYTES:
         raise WireError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
     try:
-        obj = json.loads(payload, parse_constant=_reject_constant)
+        obj = json.loads(payload.decode("utf-8"), parse_constant=_reject_constant)
     except (ValueError, UnicodeDecodeError, RecursionError) as exc:
         raise WireError(f"not valid JSON: {exc}") from None
     if not isinstance(obj, dict):
