@@ -49,6 +49,8 @@ Publish = Callable[[str, bytes], None]
 
 #: how long an agent waits for the clock or for a beacon before giving up
 WAIT_S = 30.0
+#: how long a (re)joining follower waits for beacons that may predate its subscription
+JOIN_WAIT_S = 0.2
 
 
 class RuntimeFault(CorralError, RuntimeError):
@@ -216,6 +218,15 @@ def _follower_lockstep(sc: Scenario, fid: str, gains: Gains, plant: Plant, inbox
         need = [(s, q) for s, q in seqs.items() if s in senders and s not in leaders
                 and q > 0 and core.heard_seq(s) != q]
         lead = [s for s in seqs if s in leaders and s in senders]
+        if core.start_tick > 0:
+            # (re)joined mid-run: beacons sent before we subscribed will never come; a
+            # sender not heard yet is skipped until its next event or heartbeat
+            if k == core.start_tick:
+                inbox.wait(lambda need=need: all(q in inbox.beacons.get(s, {}) for s, q in need),
+                           JOIN_WAIT_S)
+            with inbox.cond:
+                need = [(s, q) for s, q in need
+                        if q in inbox.beacons.get(s, {}) or core.heard_seq(s) > 0]
 
         def ready(k: int = k, need: list[tuple[str, int]] = need, lead: list[str] = lead) -> bool:
             return (all(q in inbox.beacons.get(s, {}) for s, q in need)
