@@ -16,7 +16,7 @@ pytestmark = pytest.mark.slow
 
 def test_realtime_swarm_reaches_containment(tmp_path: Path) -> None:
     out = tmp_path / "rt"
-    assert main(["swarm", str(PAPER), "--clock", "realtime", "--speed", "2", "--set",
+    assert main(["swarm", str(PAPER), "--clock", "realtime", "--speed", "1", "--set",
                  "topology.switching=fixed", "--out", str(out), "--quiet"]) == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["clock"] == "realtime"

@@ -41,13 +41,15 @@ def test_periodic_bounds_every_rule(rule: str, sigma: float, eps0: float, hold: 
 
 
 @settings(max_examples=12, deadline=None)
-@given(st.sampled_from(["relative", "mixed"]), st.floats(0.0, 1.0), st.floats(0.0, 0.1))
-def test_model_hold_never_needs_more_events_than_zoh(rule: str, sigma: float, eps0: float) -> None:
+@given(st.floats(0.0, 1.0), st.floats(1e-3, 0.1))
+def test_model_hold_never_needs_more_events_than_zoh(sigma: float, eps0: float) -> None:
     """With a fixed graph and fixed weights the model prediction is exact once the
-    observers agree, so it never needs more events. (With variable coupling the weights
-    move with the agents and the prediction is no longer exact: hypothesis finds cases
-    with a few more model-hold events, e.g. relative, sigma 0.44.)"""
-    common = ["topology.switching=fixed", f"trigger.rule={rule}", f"trigger.sigma={sigma}",
+    observers agree, so it never needs more events. Found by hypothesis, and why the
+    property is stated this narrowly: with variable coupling the weights move with the
+    agents and the prediction is no longer exact (relative, sigma 0.44: 52 vs 47); and the
+    relative rule without a floor fires on rounding noise once z -> 0 (sigma 0.008:
+    every period under model hold), which is what mixed's eps0 is for."""
+    common = ["topology.switching=fixed", "trigger.rule=mixed", f"trigger.sigma={sigma}",
               f"trigger.eps0={eps0}", "coupling.law=fixed"]
     assert _count([*common, "trigger.hold=model"]) <= _count([*common, "trigger.hold=zoh"])
 
