@@ -222,7 +222,8 @@ def _follower_lockstep(sc: Scenario, fid: str, gains: Gains, plant: Plant, inbox
             # (re)joined mid-run: beacons sent before we subscribed will never come; a
             # sender not heard yet is skipped until its next event or heartbeat
             if k == core.start_tick:
-                inbox.wait(lambda need=need: all(q in inbox.beacons.get(s, {}) for s, q in need),
+                first = list(need)
+                inbox.wait(lambda: all(q in inbox.beacons.get(s, {}) for s, q in first),
                            JOIN_WAIT_S)
             with inbox.cond:
                 need = [(s, q) for s, q in need
