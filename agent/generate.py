@@ -16,7 +16,7 @@ from typing import Any
 
 from agent.scenario import Scenario, scenario_from_dict
 
-__all__ = ["generated_scenario"]
+__all__ = ["generated_scenario", "to_toml"]
 
 _PAPER = Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml"
 
@@ -57,3 +57,42 @@ def generated_scenario(p: int, *, degree: int = 2, leader_every: int = 8, seed: 
             node = node.setdefault(part, {})
         node[last] = value
     return scenario_from_dict(raw, f"<generated p={p}>")
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(float(v)) if isinstance(v, float) else str(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} as a TOML value")
+
+
+def to_toml(resolved: dict[str, Any]) -> str:
+    """A resolved scenario (:attr:`Scenario.resolved`) as a TOML file that
+    :func:`agent.scenario.load_scenario` reads back to the same scenario."""
+    lines: list[str] = []
+
+    def table(prefix: str, d: dict[str, Any]) -> None:
+        scalars = [(k, v) for k, v in d.items() if not isinstance(v, dict) and v is not None]
+        if prefix and scalars:
+            lines.append(f"\n[{prefix}]")
+        for k, v in scalars:
+            lines.append(f"{k} = {_toml_value(v)}")
+        for k, v in d.items():
+            if isinstance(v, dict):
+                table(f"{prefix}.{k}" if prefix else k, v)
+
+    table("", resolved)
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    import sys
+
+    if len(sys.argv) != 3:
+        raise SystemExit("usage: python -m agent.generate FOLLOWERS OUT.toml")
+    Path(sys.argv[2]).write_text(to_toml(dict(generated_scenario(int(sys.argv[1])).resolved)))

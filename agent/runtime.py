@@ -169,8 +169,10 @@ def run_follower(sc: Scenario, fid: str, bus: Bus, plant_uri: str | None = None,
     swarm, stats = sc.swarm, RunStats()
     inbox = Inbox(Dims(eta=sc.n, position=len(sc.position)))
     with open_plant(plant_uri or spec.plant, spec, sc.dt_s) as plant:
-        bus.subscribe(f"corral/{swarm}/beacon/*", inbox.on_message)
-        bus.subscribe(f"corral/{swarm}/leader/*", inbox.on_message)
+        # only the agents it may hear in some graph: O(degree) messages per period, not O(N)
+        for sender in sorted(FollowerCore(sc, gains, fid).senders):
+            kind = "leader" if sender in sc.leader_ids else "beacon"
+            bus.subscribe(key(swarm, kind, sender), inbox.on_message)
         _join(bus, swarm, inbox, fid)
         publish = bus.publish
         if clock == "lockstep":

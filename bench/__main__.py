@@ -120,7 +120,38 @@ def bench_realtime(quick: bool) -> list[dict[str, Any]]:
     return rows
 
 
+def bench_latency(quick: bool) -> list[dict[str, Any]]:
+    from bench.bench_latency import run
+
+    return run(1000 if quick else 5000)
+
+
+def bench_realtime_capacity(quick: bool) -> list[dict[str, Any]]:
+    """Agent processes (followers of a generated scenario, plus 3 leaders) at 100 Hz."""
+    from agent.generate import generated_scenario, to_toml
+    from agent.scenario import load_scenario
+    from agent.swarm import run_swarm
+    from bridge.summary import summarize
+
+    rows = []
+    for p in (5, 13) if quick else (5, 13, 29, 61):
+        with tempfile.TemporaryDirectory() as d:
+            path = Path(d) / "gen.toml"
+            path.write_text(to_toml(dict(generated_scenario(p, overrides={"duration_s": 5.0}).resolved)))
+            sc = load_scenario(path)
+            res = run_swarm(sc, str(path), [], Path(d) / "out", clock="realtime")
+            s = summarize(res.session)
+        misses = sum(s["deadline_misses"].values())
+        periods = s["ticks"] * p
+        rows.append({"agents": p + 3, "rate_hz": 100, "follower_periods": periods,
+                     "deadline_misses": misses, "miss_rate": misses / max(1, periods),
+                     "ticks_incomplete": s["ticks_incomplete"]})
+    return rows
+
+
 SECTIONS: dict[str, Callable[[bool], list[dict[str, Any]]]] = {
+    "latency": bench_latency,
+    "realtime_capacity": bench_realtime_capacity,
     "engine": bench_engine,
     "paper": bench_paper_matrix,
     "lockstep": bench_lockstep,

@@ -40,16 +40,22 @@ def test_foreign_payloads_are_rejected_and_harmless(tmp_path: Path) -> None:
                 # the generator's own key, or another of the swarm's keys
                 k = suffix if i % 2 else KEYS[i % len(KEYS)]
                 foreign.publish(f"corral/{sw.sc.swarm}/{k}", payload)
-                sent[k.split("/")[0]] = sent.get(k.split("/")[0], 0) + 1
+                sent[k] = sent.get(k, 0) + 1
             sw.supervise()  # the foreign session stays open until its payloads are out
         codes = sw.exit_codes()
     assert all(c == 0 for c in codes.values()), codes
-    to_followers = sent["beacon"] + sent["leader"] + sent["clock"]
+    def heard_by(fid: str) -> int:
+        """A follower subscribes to the clock and to the agents it may hear (here every
+        leader and every other follower), not to its own beacons."""
+        return sum(n for k, n in sent.items()
+                   if k == "clock" or k.startswith("leader/")
+                   or (k.startswith("beacon/") and k != f"beacon/{fid}"))
+
     for fid in ("F1", "F2", "F3", "F4"):
-        assert _rejected(sw.logs / f"{fid}.log") == to_followers
+        assert _rejected(sw.logs / f"{fid}.log") == heard_by(fid)
     for lid in ("L5", "L6", "L7"):
         assert _rejected(sw.logs / f"{lid}.log") == sent["clock"]
-    assert _rejected(sw.logs / "clock.log") == sent["ack"]
+    assert _rejected(sw.logs / "clock.log") == sum(n for k, n in sent.items() if k.startswith("ack/"))
     assert _rejected(sw.logs / "recorder.log") == sum(sent.values())
     sets = [a for o in OVERRIDES for a in ("--set", o)]
     assert main(["sim", str(PAPER), *sets, "--out", str(tmp_path / "sim"), "--quiet"]) == 0
