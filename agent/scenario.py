@@ -416,7 +416,8 @@ def _trigger(r: _Reader, dt_s: float) -> TriggerSpec:
     eps0 = r.number("eps0", 0.01, lo=0.0)
     hold = r.choice("hold", ("zoh", "model"), "zoh")
     silence = r.get("max_silence_s", 1.0)
-    max_silence_s = None if silence in (0, "none", False) else r.number("max_silence_s", lo=0.0)
+    max_silence_s = (None if silence in (0, "none", False)
+                     else r.number("max_silence_s", 1.0, lo=0.0))
     if max_silence_s is not None and max_silence_s < dt_s:
         raise r.err("max_silence_s", f"expected at least dt_s ({dt_s:g}), found {max_silence_s:g}")
     r.finish()

@@ -75,3 +75,9 @@ def test_subprocess_bad_input_has_no_traceback() -> None:
     )
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
+
+
+def test_minimal_scenario_takes_defaults(capsys: pytest.CaptureFixture[str]) -> None:
+    """Only what has no default: exosystem, one leader, one follower, one graph."""
+    assert main(["check", str(ROOT / "tests" / "minimal.toml")]) == 0
+    assert "coupling fixed, trigger periodic" in capsys.readouterr().out
