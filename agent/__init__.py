@@ -1,1 +1,16 @@
-"""agent."""
+"""Corral's controller and its runtime.
+
+Modules (each lists its public names in ``__all__``): ``scenario`` (load and validate),
+``synthesis`` (regulator equation, gains), ``graph`` (Laplacians, Lemma 2.1 checks),
+``coupling``, ``trigger``, ``observer``, ``topology``, ``engine`` (the in-process swarm),
+``core`` (one agent's controller), ``wire`` (records and keys), ``bus`` (Zenoh and
+in-memory buses), ``plant`` (plant backends by URI scheme), ``runtime`` (agents and the
+clock on a bus), ``swarm`` (the process launcher), ``metrics``, ``generate``, ``errors``,
+``cli`` (the ``corral`` command).
+"""
+
+__all__ = [
+    "bus", "cli", "core", "coupling", "engine", "errors", "generate", "graph", "metrics",
+    "observer", "plant", "runtime", "scenario", "swarm", "synthesis", "topology", "trigger",
+    "wire",
+]
