@@ -46,7 +46,8 @@ def test_agent_never_imports_bridge_at_module_level() -> None:
 
 
 @pytest.mark.parametrize("package", PACKAGES)
-def test_public_names_are_declared_and_sorted(package: str) -> None:
+def test_public_names_are_declared(package: str) -> None:
+    """Every module says what is public (the order is ruff's RUF022)."""
     pkg = importlib.import_module(package)
     for info in pkgutil.iter_modules(pkg.__path__):
         if info.name.startswith("_"):
@@ -54,6 +55,6 @@ def test_public_names_are_declared_and_sorted(package: str) -> None:
         mod = importlib.import_module(f"{package}.{info.name}")
         names = getattr(mod, "__all__", None)
         assert names is not None, f"{mod.__name__} has no __all__"
-        assert list(names) == sorted(names), f"{mod.__name__}.__all__ is not sorted"
+        assert len(set(names)) == len(names), f"{mod.__name__}.__all__ repeats a name"
         for name in names:
             assert hasattr(mod, name), f"{mod.__name__}.__all__ names missing {name}"
