@@ -166,7 +166,7 @@ def run_swarm(sc: Scenario, scenario_path: str, overrides: Sequence[str], out: P
     result = SwarmResult(out / "session.mcap")
     lock = threading.Lock()
     followers = set(sc.follower_ids)
-    bar = _Bar(sc.ticks, progress)
+    bar = _Bar(sc.ticks, progress, sc.dt_s)
 
     def on_clock(_k: str, payload: bytes) -> None:
         try:
@@ -242,24 +242,27 @@ def _stop_all(children: list[Child]) -> None:
 class _Bar:
     """A rich progress bar of simulated time, ticks per second and broadcasts."""
 
-    def __init__(self, total: int, enabled: bool) -> None:
+    def __init__(self, total: int, enabled: bool, dt_s: float = 0.01) -> None:
         self.prog = None
+        self.dt_s = dt_s
         if not enabled:
             return
         from rich.progress import BarColumn, Progress, TextColumn
 
         self.prog = Progress(TextColumn("swarm"), BarColumn(),
+                             TextColumn("{task.fields[sim_s]:7.2f} s simulated"),
                              TextColumn("{task.completed}/{task.total} ticks"),
                              TextColumn("{task.fields[rate]:.0f} ticks/s"),
                              TextColumn("{task.fields[bcast]} broadcasts"), transient=True)
-        self.task = self.prog.add_task("swarm", total=total, rate=0.0, bcast=0)
+        self.task = self.prog.add_task("swarm", total=total, rate=0.0, bcast=0, sim_s=0.0)
         self.t0 = time.perf_counter()
         self.prog.start()
 
     def update(self, ticks: int, broadcasts: int) -> None:
         if self.prog is not None and (ticks % 20 == 0):
             rate = ticks / max(1e-9, time.perf_counter() - self.t0)
-            self.prog.update(self.task, completed=ticks, rate=rate, bcast=broadcasts)
+            self.prog.update(self.task, completed=ticks, rate=rate, bcast=broadcasts,
+                             sim_s=ticks * self.dt_s)
 
     def close(self) -> None:
         if self.prog is not None:
