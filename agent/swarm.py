@@ -31,7 +31,7 @@ if TYPE_CHECKING:
 
 from agent.errors import CorralError, WireError
 from agent.scenario import Scenario
-from agent.wire import ClockTick, decode, key
+from agent.wire import Beacon, ClockTick, Telemetry, decode, decode_keyed, key
 
 __all__ = ["Child", "SwarmProcesses", "SwarmResult", "hub_configs", "run_swarm"]
 
@@ -179,11 +179,29 @@ def run_swarm(sc: Scenario, scenario_path: str, overrides: Sequence[str], out: P
                 result.broadcasts = sum(q for a, q in msg.seqs if a in followers)
             bar.update(result.ticks, result.broadcasts)
 
+    def on_realtime(k: str, payload: bytes) -> None:
+        """Realtime has no update messages: count periods from one follower's telemetry
+        and broadcasts from the beacons."""
+        try:
+            _kind, _sender, rec = decode_keyed(k, payload)
+        except WireError:
+            return
+        with lock:
+            if isinstance(rec, Beacon):
+                result.broadcasts += 1
+            elif isinstance(rec, Telemetry):
+                result.ticks = rec.tick + 1
+        bar.update(result.ticks, result.broadcasts)
+
     t0 = time.perf_counter()
     try:
         with SwarmProcesses(sc, scenario_path, overrides, out, clock, speed, plants) as sw:
             assert sw.hub is not None
-            sw.hub.subscribe(key(sc.swarm, "clock"), on_clock)
+            if clock == "lockstep":
+                sw.hub.subscribe(key(sc.swarm, "clock"), on_clock)
+            else:
+                sw.hub.subscribe(f"corral/{sc.swarm}/beacon/*", on_realtime)
+                sw.hub.subscribe(key(sc.swarm, "telemetry", sc.follower_ids[0]), on_realtime)
             sw.start()
             sw.supervise()
             result.exit_codes = {n: c for n, c in sw.exit_codes().items() if c is not None}
