@@ -29,6 +29,16 @@ def _load(args: argparse.Namespace) -> Scenario:
     return load_scenario(args.scenario, overrides)
 
 
+def _err_text(summary: dict[str, object]) -> str:
+    """The final containment error for people: undefined when, in the last period, some
+    follower had no weighted path from a leader (e.g. variable coupling fades to 0 at close
+    range), so W = -L_FF^-1 L_RF does not exist."""
+    value = summary.get("containment_error_final")
+    if isinstance(value, int | float):
+        return f"{value:.3g}"
+    return "undefined (no weighted path from a leader for some follower at the end)"
+
+
 def _fmt(a: np.ndarray) -> str:
     return np.array2string(np.asarray(a), precision=4, suppress_small=True,
                            separator=", ", max_line_width=200).replace("\n", "")
@@ -119,7 +129,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         write_report(session, out)
     if not args.quiet:
         print(f"{sc.name}: {res.ticks} ticks ({sc.duration_s:g} s simulated) in {wall:.2f} s; "
-              f"containment error {summary['containment_error_final']:.3g}; "
+              f"containment error {_err_text(summary)}; "
               f"{summary['broadcasts_per_follower_per_s']:.3g} broadcasts/follower/s")
         print(f"wrote {session}, {out / 'summary.json'}"
               + (f", {out / 'report.html'}" if args.report else ""))
@@ -234,7 +244,7 @@ def cmd_swarm(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"{sc.name}: {res.ticks} periods over {len(sc.followers) + len(sc.leaders)} "
               f"agent processes in {res.wall_s:.2f} s; containment error "
-              f"{summary['containment_error_final']:.3g}; {res.broadcasts} broadcasts")
+              f"{_err_text(summary)}; {res.broadcasts} broadcasts")
         print(f"wrote {res.session}, {out / 'summary.json'}, logs in {out / 'logs'}")
     return 0
 

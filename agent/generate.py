@@ -50,6 +50,9 @@ def generated_scenario(p: int, *, degree: int = 2, leader_every: int = 8, seed: 
     raw["swarm"] = f"gen{p}"
     raw["followers"] = followers
     raw["topology"] = {"switching": "fixed", "graphs": {"G": edges}, "graph": "G"}
+    # fixed weights: a follower whose only in-edge is a leader would otherwise lose it
+    # (variable coupling is 0 at close range) once it sits on that leader
+    raw["coupling"] = {**raw["coupling"], "law": "fixed"}
     for key, value in (overrides or {}).items():
         node = raw
         *path, last = key.split(".")

@@ -269,11 +269,10 @@ def _wait_start(inbox: Inbox) -> ClockTick:
 
 
 def _sleep_until(t_ns: int) -> None:
-    while True:
-        left = t_ns - time.time_ns()
-        if left <= 0:
-            return
-        time.sleep(min(left, 50_000_000) / 1e9 if left > 2_000_000 else left / 2e9)
+    """Sleep until wall time ``t_ns``: one nanosleep (Linux wakes within ~0.1 ms), again
+    only if woken early. Spinning would steal the CPU other agents' periods need."""
+    while (left := t_ns - time.time_ns()) > 0:
+        time.sleep(left / 1e9)
 
 
 def _follower_realtime(sc: Scenario, fid: str, gains: Gains, plant: Plant, inbox: Inbox,
@@ -287,8 +286,6 @@ def _follower_realtime(sc: Scenario, fid: str, gains: Gains, plant: Plant, inbox
     for k in range(sc.ticks):
         due = epoch + k * period_ns
         _sleep_until(due)
-        if time.time_ns() > due + period_ns:
-            stats.deadline_misses += 1
         if inbox.clock and any(m.phase == "stop" for m in inbox.clock):
             break
         with inbox.cond:
@@ -314,6 +311,8 @@ def _follower_realtime(sc: Scenario, fid: str, gains: Gains, plant: Plant, inbox
         plant.apply(u)
         publish(key(swarm, "telemetry", fid), encode(tele))
         stats.ticks += 1
+        if time.time_ns() > due + period_ns:  # the period's work ended after its deadline
+            stats.deadline_misses += 1
     publish(key(swarm, "ack", fid), encode(Ack(fid, stats.ticks, core.seq, "done", 0,
                                                stats.deadline_misses)))
     _wait_stop(inbox)
@@ -372,11 +371,11 @@ def run_leader(sc: Scenario, lid: str, bus: Bus, clock: str = "lockstep",
     for k in range(sc.ticks):
         due = start.stamp_ns + k * period_ns
         _sleep_until(due)
-        if time.time_ns() > due + period_ns:
-            stats.deadline_misses += 1
         publish(key(swarm, "leader", lid), encode(core.state(k)))
         core.advance()
         stats.ticks += 1
+        if time.time_ns() > due + period_ns:
+            stats.deadline_misses += 1
     publish(key(swarm, "ack", lid), encode(Ack(lid, stats.ticks, stats.ticks, "done", 0,
                                                stats.deadline_misses)))
     _wait_stop(inbox)
