@@ -5,7 +5,11 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 DEMO_OUT ?= out/demo
 
-.PHONY: demo test check lint typecheck bench clean
+.PHONY: demo test check lint typecheck bench clean sysdeps
+
+# Debian packages the multi-host tests use (network namespaces, packet loss, certificates);
+# installed when missing and we may (CI runs as root); otherwise those tests skip.
+SYSDEPS := nftables iproute2 openssl
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -17,7 +21,12 @@ demo: $(STAMP)
 	$(VENV)/bin/corral swarm scenarios/paper.toml --clock lockstep --out $(DEMO_OUT) --report
 	@echo "report: $(DEMO_OUT)/report.html"
 
-test: $(STAMP)
+sysdeps:
+	@missing=""; for c in nft ip openssl; do command -v $$c >/dev/null || missing=1; done; \
+	if [ -n "$$missing" ] && [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(SYSDEPS); fi
+
+test: $(STAMP) sysdeps
 	$(PY) -m pytest -q
 
 lint: $(STAMP)
@@ -27,6 +36,7 @@ typecheck: $(STAMP)
 	$(VENV)/bin/mypy
 
 check: lint typecheck test
+
 
 bench: $(STAMP)
 	$(PY) -m bench
