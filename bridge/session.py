@@ -285,7 +285,9 @@ class Session:
 
     ``truncated`` says the file was cut short or damaged and only its complete chunks
     were read (``problem`` says what was wrong); ``n_read`` counts decoded messages and
-    ``n_undecodable`` the ones skipped (unknown schema or :class:`WireError`).
+    ``n_undecodable`` the ones skipped (unknown schema or :class:`WireError`);
+    ``n_foxglove`` the messages of Foxglove's well-known schemas (the derived scene
+    channels of :mod:`bridge.foxglove`), which are not Corral records and not read.
     """
 
     path: Path
@@ -296,6 +298,7 @@ class Session:
     n_undecodable: int
     problem: str | None = None
     undecodable_examples: list[str] = field(default_factory=list)
+    n_foxglove: int = 0
 
 
 class _Collector:
@@ -305,6 +308,7 @@ class _Collector:
         self.channels: dict[int, Channel] = {}
         self.messages: list[SessionMessage] = []
         self.n_undecodable = 0
+        self.n_foxglove = 0
         self.examples: list[str] = []
 
     def meta(self, rec: Metadata) -> None:
@@ -313,6 +317,9 @@ class _Collector:
 
     def message(self, schema: Schema | None, channel: Channel, msg: Message) -> None:
         kind = _KIND_OF_SCHEMA.get(schema.name) if schema is not None else None
+        if kind is None and schema is not None and schema.name.startswith("foxglove."):
+            self.n_foxglove += 1  # derived scene channels (bridge.foxglove)
+            return
         if kind is None:
             self._skip(f"{channel.topic}: no corral schema")
             return
@@ -430,4 +437,5 @@ def read_session(path: str | os.PathLike[str]) -> Session:
         n_undecodable=collected.n_undecodable,
         problem=problem or None,
         undecodable_examples=collected.examples,
+        n_foxglove=collected.n_foxglove,
     )

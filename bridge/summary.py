@@ -183,7 +183,7 @@ def _dims(
     if not ticks:
         return 0, 0, 0
     r = tel[ticks[0]][0] if tel[ticks[0]] else None
-    nv = len(lead[ticks[0]][0].v) if lead[ticks[0]] else (len(r.eta) if r else 0)
+    nv = len(lead[ticks[0]][0].v) if lead.get(ticks[0]) else (len(r.eta) if r else 0)
     return (len(r.x), len(r.u), nv) if r else (0, 0, nv)
 
 
@@ -198,7 +198,7 @@ def _consistent(
         k
         for k in ticks
         if all(len(r.x) == nx and len(r.u) == nu and len(r.eta) == nv for r in tel[k].values())
-        and all(len(r.v) == nv for r in lead[k].values())
+        and all(len(r.v) == nv for r in lead.get(k, {}).values())
     ]
 
 
