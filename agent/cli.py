@@ -167,6 +167,14 @@ def cmd_agent(args: argparse.Namespace) -> int:
         with _bus(args) as bus:
             stats = run_leader(sc, args.id, bus, args.clock, args.speed or 1.0)
     elif args.id in sc.follower_ids:
+        uri = args.plant or next(f.plant for f in sc.followers if f.id == args.id)
+        if uri.startswith("mavlink"):  # a vehicle: checked before the bus opens; its log
+            if args.clock != "realtime":
+                raise CorralError(f"{args.id}: plant {uri!r} runs on the wall clock; use "
+                                  f"--clock realtime")
+            import logging
+
+            logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
         with _bus(args) as bus:
             stats = run_follower(sc, args.id, bus, args.plant, args.clock, args.speed or 1.0)
     else:
@@ -211,6 +219,62 @@ def cmd_record(args: argparse.Namespace) -> int:
     return 0
 
 
+def _swarm_plants(sc: Scenario, items: list[str], clock: str | None) -> tuple[dict[str, str], str]:
+    """``--plant ID=URI`` (and ``--plant mavlink-sim``: a simulated vehicle for every
+    follower not named otherwise) checked before anything starts; and the clock: realtime
+    when any follower flies a vehicle, which runs on the wall clock."""
+    from agent.plant import scheme_of
+    from agent.swarm import MAVLINK_SIM
+
+    plants: dict[str, str] = {}
+    every = False
+    for item in items:
+        if item == MAVLINK_SIM:
+            every = True
+            continue
+        fid, sep, uri = item.partition("=")
+        if not sep or fid not in sc.follower_ids:
+            raise CorralError(f"--plant {item!r}: expected FOLLOWER=URI with a follower of "
+                              f"{sc.source}, or {MAVLINK_SIM}")
+        plants[fid] = uri
+    for f in sc.followers:
+        if every and f.id not in plants:
+            plants[f.id] = MAVLINK_SIM
+    vehicles = []
+    for f in sc.followers:
+        uri = plants.get(f.id, f.plant)
+        if uri == MAVLINK_SIM or scheme_of(uri).startswith("mavlink"):
+            vehicles.append(f.id)
+            if f.vehicle is None or f.altitude_m is None:
+                raise CorralError(f"--plant {f.id}={uri}: a vehicle needs the scenario's [vehicle] "
+                                  f"table and followers.{f.id}.altitude_m ({sc.source})")
+            if uri != MAVLINK_SIM:
+                from bridge._mavlink_link import parse_uri
+
+                parse_uri(uri)  # a bad URI is an error before any process starts
+    if vehicles and clock == "lockstep":
+        raise CorralError(f"--clock lockstep: {', '.join(vehicles)} fly vehicles, which run on "
+                          f"the wall clock; use --clock realtime")
+    return plants, clock or ("realtime" if vehicles else "lockstep")
+
+
+def cmd_fleet(args: argparse.Namespace) -> int:
+    from bridge.fleet import CommandWatch, send_commands
+
+    sc = _load(args)
+    ids = list(args.id or sc.follower_ids)
+    unknown = [i for i in ids if i not in sc.follower_ids]
+    if unknown:
+        raise CorralError(f"--id {unknown[0]}: not a follower of {sc.source} "
+                          f"(followers {', '.join(sc.follower_ids)})")
+    with _bus(args) as bus, CommandWatch(bus, sc.swarm, ids) as watch:
+        send_commands(bus, sc.swarm, ids, args.action)
+        silent = watch.wait(args.timeout)
+    for fid in ids:
+        print(f"{fid}: {args.action} " + ("not acknowledged" if fid in silent else "acknowledged"))
+    return 1 if silent else 0
+
+
 def cmd_swarm(args: argparse.Namespace) -> int:
     from agent.graph import check_scenario_graphs
     from agent.observer import discretise_observer
@@ -222,19 +286,13 @@ def cmd_swarm(args: argparse.Namespace) -> int:
     synthesise(sc)
     obs = discretise_observer(sc.S, sc.dt_s)
     check_scenario_graphs(sc, obs.Phi, obs.Gamma0)
-    plants = {}
-    for item in args.plant or []:
-        fid, sep, uri = item.partition("=")
-        if not sep or fid not in sc.follower_ids:
-            raise CorralError(f"--plant {item!r}: expected FOLLOWER=URI with a follower of "
-                              f"{sc.source}")
-        plants[fid] = uri
+    plants, clock = _swarm_plants(sc, args.plant or [], args.clock)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     overrides = list(args.set or [])
     if args.duration is not None:
         overrides.append(f"duration_s={args.duration}")
-    res = run_swarm(sc, args.scenario, overrides, out, args.clock, args.speed, plants,
+    res = run_swarm(sc, args.scenario, overrides, out, clock, args.speed, plants,
                     progress=sys.stderr.isatty() and not args.quiet)
     summary = write_summary(res.session, out / "summary.json")
     if args.report:
@@ -319,11 +377,24 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.add_argument("--report", action="store_true", help="also write plots and report.html")
     p.add_argument("--plant", action="append", metavar="ID=URI",
-                   help="plant backend of one follower (repeatable)")
-    p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
+                   help="plant backend of one follower (repeatable); mavlink-sim: a "
+                        "simulated vehicle for every follower not named")
+    p.add_argument("--clock", choices=("lockstep", "realtime"),
+                   help="default: realtime if a follower flies a vehicle, else lockstep")
     p.add_argument("--speed", type=float, metavar="X", help="see corral agent --speed")
     p.add_argument("--quiet", action="store_true", help="print nothing on success")
     p.set_defaults(func=cmd_swarm)
+
+    p = sub.add_parser("fleet", help="operator command to vehicle followers: land, hold, kill")
+    p.add_argument("action", choices=("land", "hold", "kill"))
+    scenario_args(p)
+    p.add_argument("--id", action="append", metavar="ID", help="follower (default: all)")
+    p.add_argument("--timeout", type=float, default=5.0, metavar="S",
+                   help="wait this long for every follower to acknowledge (default 5)")
+    from agent.bus import add_zenoh_arguments
+
+    add_zenoh_arguments(p)
+    p.set_defaults(func=cmd_fleet)
 
     sub.add_parser("vehicle-sim", help="a SITL-style MAVLink multirotor simulator",
                    add_help=False)

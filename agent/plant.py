@@ -6,12 +6,21 @@ A follower's controller talks to its plant only through :class:`Plant`. Schemes:
   (:mod:`sim_plant.linear`), stepped exactly once per control period;
 * ``mavlink+tcp://``, ``mavlink+udp://``, ``mavlink+serial://`` -- a vehicle through the
   MAVLink bridge (:mod:`bridge.mavlink`, loaded only when asked for).
+
+A plant on the wall clock (a vehicle) has a lifecycle the runtime drives around the
+control loop: entering connects; :meth:`Plant.prepare` makes it ready to be commanded
+(arm, take off) before the follower joins the swarm; :meth:`Plant.engage` hands it to the
+controller when the run starts; :meth:`Plant.hold`, :meth:`Plant.land` and
+:meth:`Plant.kill` take it back (failsafes, operator commands); :meth:`Plant.finish` ends
+the flight; leaving the context leaves it holding or landing. The linear backend
+implements them all as nothing.
 """
 
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Protocol, Self
 
@@ -20,15 +29,52 @@ from numpy.typing import NDArray
 
 from agent.errors import PlantError
 from agent.scenario import FollowerSpec
+from agent.wire import Record, VehicleState
 from sim_plant.linear import LinearPlant
 
-__all__ = ["LinearBackend", "Plant", "open_plant", "scheme_of"]
+__all__ = ["LinearBackend", "Plant", "PlantPort", "open_plant", "scheme_of"]
 
 Arr = NDArray[np.float64]
 
 
+def _drop(_rec: Record) -> None:
+    pass
+
+
+def _nobody() -> Mapping[str, VehicleState]:
+    return {}
+
+
+@dataclass(frozen=True)
+class PlantPort:
+    """What a follower's runtime lends its plant backend.
+
+    ``emit`` publishes a record under the follower's own key (thread-safe: a vehicle
+    bridge calls it from its I/O thread too); ``peers`` returns the newest
+    :class:`~agent.wire.VehicleState` heard from every other follower (thread-safe);
+    ``speed`` is the run's simulated seconds per wall second (``--speed``; 1 for a real
+    vehicle), by which a bridge divides its vehicle-time limits.
+    """
+
+    agent_id: str = ""
+    speed: float = 1.0
+    emit: Callable[[Record], None] = field(default=_drop)
+    peers: Callable[[], Mapping[str, VehicleState]] = field(default=_nobody)
+
+
 class Plant(Protocol):
     """What a follower's loop needs from its plant. Called from that loop only."""
+
+    @property
+    def wall_clock(self) -> bool:
+        """True for a plant that runs on wall time (a vehicle): it needs the realtime
+        clock, and the runtime's failsafes (bus lost, operator commands) apply to it."""
+        ...
+
+    @property
+    def engaged(self) -> bool:
+        """Whether :meth:`apply` is in command (False once held, landing or done)."""
+        ...
 
     def state(self) -> Arr:
         """The state x (n,) at the start of the current control period."""
@@ -36,6 +82,30 @@ class Plant(Protocol):
 
     def apply(self, u: Arr) -> None:
         """Hold input u (m,) over the current period, which then ends."""
+        ...
+
+    def prepare(self) -> None:
+        """Make the plant ready to be commanded (a vehicle: arm and take off). Blocks."""
+        ...
+
+    def engage(self) -> None:
+        """The run starts: from now on :meth:`apply` commands the plant."""
+        ...
+
+    def hold(self, reason: str) -> None:
+        """Stop following :meth:`apply` and hold where it is, for the rest of the run."""
+        ...
+
+    def land(self, reason: str) -> None:
+        """Start landing (does not wait; :meth:`finish` does)."""
+        ...
+
+    def kill(self, reason: str) -> None:
+        """Stop the motors at once (an operator's emergency stop)."""
+        ...
+
+    def finish(self) -> None:
+        """The run is over: land, and wait until landed. Blocks."""
         ...
 
     def close(self) -> None:
@@ -51,8 +121,29 @@ class Plant(Protocol):
 class LinearBackend:
     """``linear:`` -- the follower's ``x' = A x + B u`` simulated in-process."""
 
+    wall_clock = False
+    engaged = True
+
     def __init__(self, spec: FollowerSpec, dt_s: float) -> None:
         self._plant = LinearPlant(spec.A, spec.B, dt_s, spec.x0)
+
+    def prepare(self) -> None:
+        pass
+
+    def engage(self) -> None:
+        pass
+
+    def hold(self, reason: str) -> None:
+        pass
+
+    def land(self, reason: str) -> None:
+        pass
+
+    def kill(self, reason: str) -> None:
+        pass
+
+    def finish(self) -> None:
+        pass
 
     def state(self) -> Arr:
         x = self._plant.x
@@ -78,23 +169,26 @@ def scheme_of(uri: str) -> str:
     return uri.split(":", 1)[0] if ":" in uri else uri
 
 
-def _linear(uri: str, spec: FollowerSpec, dt_s: float) -> Plant:
+Opener = Callable[[str, FollowerSpec, float, PlantPort], Plant]
+
+
+def _linear(uri: str, spec: FollowerSpec, dt_s: float, port: PlantPort) -> Plant:
     if uri not in ("linear:", "linear"):
         raise PlantError(f"plant {uri!r}: the linear backend takes no arguments ('linear:')")
     return LinearBackend(spec, dt_s)
 
 
-def _mavlink(uri: str, spec: FollowerSpec, dt_s: float) -> Plant:
+def _mavlink(uri: str, spec: FollowerSpec, dt_s: float, port: PlantPort) -> Plant:
     try:
         module = importlib.import_module("bridge.mavlink")
     except ModuleNotFoundError:
-        raise PlantError(f"plant {uri!r}: the MAVLink bridge is not available yet") from None
-    opener: Callable[[str, FollowerSpec, float], Plant] = module.open_mavlink_plant
-    return opener(uri, spec, dt_s)
+        raise PlantError(f"plant {uri!r}: the MAVLink bridge is not available") from None
+    opener: Opener = module.open_mavlink_plant
+    return opener(uri, spec, dt_s, port)
 
 
 #: scheme -> opener; the one place plant backends are registered
-_REGISTRY: dict[str, Callable[[str, FollowerSpec, float], Plant]] = {
+_REGISTRY: dict[str, Opener] = {
     "linear": _linear,
     "mavlink+tcp": _mavlink,
     "mavlink+udp": _mavlink,
@@ -102,9 +196,10 @@ _REGISTRY: dict[str, Callable[[str, FollowerSpec, float], Plant]] = {
 }
 
 
-def open_plant(uri: str, spec: FollowerSpec, dt_s: float) -> Plant:
-    """Open the plant backend named by ``uri``; raises PlantError for unknown schemes."""
+def open_plant(uri: str, spec: FollowerSpec, dt_s: float, port: PlantPort | None = None) -> Plant:
+    """Open the plant backend named by ``uri`` (not yet entered: entering connects);
+    raises PlantError for unknown schemes and bad URIs."""
     opener = _REGISTRY.get(scheme_of(uri))
     if opener is None:
         raise PlantError(f"plant {uri!r}: unknown scheme (known: {', '.join(sorted(_REGISTRY))})")
-    return opener(uri, spec, dt_s)
+    return opener(uri, spec, dt_s, port or PlantPort(agent_id=spec.id))

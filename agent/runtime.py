@@ -35,11 +35,24 @@ from numpy.typing import NDArray
 from agent.bus import Bus
 from agent.core import FollowerCore, LeaderCore
 from agent.errors import CorralError, PlantError, WireError
-from agent.plant import Plant, open_plant
+from agent.plant import Plant, PlantPort, open_plant
 from agent.scenario import Scenario
 from agent.synthesis import Gains, synthesise_follower
 from agent.topology import stamp_ns
-from agent.wire import Ack, Beacon, ClockTick, Dims, LeaderState, Record, decode_keyed, encode, key
+from agent.wire import (
+    Ack,
+    Beacon,
+    ClockTick,
+    Command,
+    Dims,
+    LeaderState,
+    Record,
+    VehicleEvent,
+    VehicleState,
+    decode_keyed,
+    encode,
+    key,
+)
 
 __all__ = ["Inbox", "RunStats", "run_clock", "run_follower", "run_leader"]
 
@@ -51,6 +64,9 @@ Publish = Callable[[str, bytes], None]
 WAIT_S = 30.0
 #: how long a (re)joining follower waits for beacons that may predate its subscription
 JOIN_WAIT_S = 0.2
+#: how long the realtime clock waits, beyond the run, for every agent's done (a vehicle
+#: follower lands before it says done)
+DONE_WAIT_S = 180.0
 
 
 class RuntimeFault(CorralError, RuntimeError):
@@ -83,6 +99,9 @@ class Inbox:
         self.alive: set[str] = set()
         self.gone: set[str] = set()  # seen alive, then left (and not back)
         self.left: deque[str] = deque()
+        self.vehicles: dict[str, VehicleState] = {}
+        self.commands: deque[Command] = deque()
+        self.last_heard: dict[str, float] = {}  # sender -> time.monotonic() of its last record
         self.rejected = 0
         self.last_rejection = ""
 
@@ -107,11 +126,17 @@ class Inbox:
                 per[rec.seq] = rec
                 while len(per) > self.keep:
                     del per[min(per)]
+                self.last_heard[rec.agent_id] = time.monotonic()
             elif isinstance(rec, LeaderState):
                 per_l = self.leaders.setdefault(rec.agent_id, {})
                 per_l[rec.tick] = rec
                 while len(per_l) > self.keep:
                     del per_l[min(per_l)]
+                self.last_heard[rec.agent_id] = time.monotonic()
+            elif isinstance(rec, VehicleState):
+                self.vehicles[rec.agent_id] = rec
+            elif isinstance(rec, Command):
+                self.commands.append(rec)
             elif isinstance(rec, ClockTick):
                 self.clock.append(rec)
             elif isinstance(rec, Ack) and sender is not None:
@@ -131,6 +156,7 @@ class Inbox:
                 # a restarted agent numbers its beacons from 1 again
                 self.beacons.pop(agent_id, None)
                 self.leaders.pop(agent_id, None)
+                self.vehicles.pop(agent_id, None)
                 _log.warning("%s left (liveliness) at %d ns", agent_id, time.time_ns())
             self.cond.notify_all()
 
@@ -138,16 +164,39 @@ class Inbox:
         with self.cond:
             return self.cond.wait_for(predicate, timeout=timeout_s)
 
-    def next_clock(self, timeout_s: float = WAIT_S) -> ClockTick:
-        with self.cond:
-            if not self.cond.wait_for(lambda: bool(self.clock), timeout=timeout_s):
+    def next_clock(self, timeout_s: float = WAIT_S, poll: Poll | None = None) -> ClockTick:
+        """The next clock message; ``poll`` (if any) runs at least every 0.2 s meanwhile."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            with self.cond:
+                step = min(0.2, max(0.0, deadline - time.monotonic())) if poll else timeout_s
+                if self.cond.wait_for(lambda: bool(self.clock), timeout=step):
+                    return self.clock.popleft()
+            if time.monotonic() >= deadline:
                 raise RuntimeFault(f"no word from the clock for {timeout_s:g} s")
-            return self.clock.popleft()
+            if poll is not None:
+                poll()
+
+    def peer_vehicles(self) -> dict[str, VehicleState]:
+        """The newest VehicleState of every follower heard (any thread)."""
+        with self.cond:
+            return dict(self.vehicles)
+
+    def take_commands(self) -> list[Command]:
+        with self.cond:
+            out = list(self.commands)
+            self.commands.clear()
+            return out
 
 
-def _join(bus: Bus, swarm: str, inbox: Inbox, agent_id: str, hello_timeout_s: float = 120.0) -> None:
+Poll = Callable[[], object]
+
+
+def _join(bus: Bus, swarm: str, inbox: Inbox, agent_id: str, hello_timeout_s: float = 120.0,
+          poll: Poll | None = None) -> None:
     """Subscribe to the clock, declare liveliness, and say hello until the clock speaks
-    (the clock may start after us, and a hello sent before it subscribed is lost)."""
+    (the clock may start after us, and a hello sent before it subscribed is lost).
+    ``poll`` runs between hellos (a vehicle follower's plant check and commands)."""
     bus.subscribe(key(swarm, "clock"), inbox.on_message)
     bus.watch_alive(f"corral/{swarm}/alive/*", inbox.on_alive)
     bus.declare_alive(key(swarm, "alive", agent_id))
@@ -157,30 +206,69 @@ def _join(bus: Bus, swarm: str, inbox: Inbox, agent_id: str, hello_timeout_s: fl
         bus.publish(key(swarm, "ack", agent_id), hello)
         if inbox.wait(lambda: bool(inbox.clock), 0.2):
             return
+        if poll is not None:
+            poll()
         if time.monotonic() > deadline:
             raise RuntimeFault(f"{agent_id}: no clock appeared in {hello_timeout_s:g} s")
 
 
 def run_follower(sc: Scenario, fid: str, bus: Bus, plant_uri: str | None = None,
                  clock: str = "lockstep", speed: float = 1.0) -> RunStats:
-    """Run follower ``fid`` until the clock says stop. Blocks; owns the plant."""
+    """Run follower ``fid`` until the clock says stop. Blocks; owns the plant.
+
+    A plant on the wall clock (a vehicle) is prepared (armed, airborne) before the
+    follower says hello, engaged when the run starts, and landed before it says done;
+    meanwhile operator commands (``cmd/<fid>``) and the bus watch apply to it."""
     spec = next(f for f in sc.followers if f.id == fid)
     gains = synthesise_follower(spec, sc.S)
     swarm, stats = sc.swarm, RunStats()
     inbox = Inbox(Dims(eta=sc.n, position=len(sc.position)))
-    with open_plant(plant_uri or spec.plant, spec, sc.dt_s) as plant:
-        # only the agents it may hear in some graph: O(degree) messages per period, not O(N)
-        for sender in sorted(FollowerCore(sc, gains, fid).senders):
-            kind = "leader" if sender in sc.leader_ids else "beacon"
-            bus.subscribe(key(swarm, kind, sender), inbox.on_message)
-        _join(bus, swarm, inbox, fid)
+    uri = plant_uri or spec.plant
+
+    def emit(rec: Record) -> None:
+        bus.publish(key(swarm, rec.kind, fid), encode(rec))
+
+    plant = open_plant(uri, spec, sc.dt_s, PlantPort(fid, speed, emit, inbox.peer_vehicles))
+    if plant.wall_clock and clock != "realtime":
+        raise PlantError(f"{fid}: plant {uri!r} runs on the wall clock; use --clock realtime")
+    # only the agents it may hear in some graph: O(degree) messages per period, not O(N)
+    for sender in sorted(FollowerCore(sc, gains, fid).senders):
+        kind = "leader" if sender in sc.leader_ids else "beacon"
+        bus.subscribe(key(swarm, kind, sender), inbox.on_message)
+    if plant.wall_clock:
+        bus.subscribe(f"corral/{swarm}/vehicle/*", inbox.on_message)
+        bus.subscribe(key(swarm, "cmd", fid), inbox.on_message)
+    with plant:
+        poll = None
+        if plant.wall_clock:
+            plant.prepare()
+
+            def poll() -> None:
+                plant.state()  # raises once the vehicle's telemetry has gone silent
+                _operator_commands(fid, plant, inbox, emit)
+
+        _join(bus, swarm, inbox, fid, poll=poll)
         publish = bus.publish
         if clock == "lockstep":
             _follower_lockstep(sc, fid, gains, plant, inbox, publish, stats)
         else:
-            _follower_realtime(sc, fid, gains, plant, inbox, publish, stats, speed)
+            _follower_realtime(sc, fid, gains, plant, inbox, publish, stats, speed, poll, emit)
     stats.rejected = inbox.rejected
     return stats
+
+
+def _operator_commands(fid: str, plant: Plant, inbox: Inbox, emit: Callable[[Record], None]) -> None:
+    """Act on operator commands at once (called at least once a control period)."""
+    for cmd in inbox.take_commands():
+        emit(VehicleEvent(fid, time.time_ns(), "command",
+                          f"{cmd.action} from {cmd.source} (sent {cmd.stamp_ns} ns)"))
+        reason = f"operator {cmd.action} ({cmd.source})"
+        if cmd.action == "hold":
+            plant.hold(reason)
+        elif cmd.action == "land":
+            plant.land(reason)
+        else:
+            plant.kill(reason)
 
 
 def _follower_lockstep(sc: Scenario, fid: str, gains: Gains, plant: Plant, inbox: Inbox,
@@ -224,9 +312,10 @@ def _follower_lockstep(sc: Scenario, fid: str, gains: Gains, plant: Plant, inbox
             # (re)joined mid-run: beacons sent before we subscribed will never come; a
             # sender not heard yet is skipped until its next event or heartbeat
             if k == core.start_tick:
-                first = list(need)
-                inbox.wait(lambda: all(q in inbox.beacons.get(s, {}) for s, q in first),
-                           JOIN_WAIT_S)
+                def arrived(first: tuple[tuple[str, int], ...] = tuple(need)) -> bool:
+                    return all(q in inbox.beacons.get(s, {}) for s, q in first)
+
+                inbox.wait(arrived, JOIN_WAIT_S)
             with inbox.cond:
                 need = [(s, q) for s, q in need
                         if q in inbox.beacons.get(s, {}) or core.heard_seq(s) > 0]
@@ -261,9 +350,9 @@ def _check_input(fid: str, u: NDArray[np.float64]) -> None:
         raise PlantError(f"{fid}: controller output is not finite ({u.tolist()}); not applied")
 
 
-def _wait_start(inbox: Inbox) -> ClockTick:
+def _wait_start(inbox: Inbox, poll: Poll | None = None) -> ClockTick:
     while True:
-        msg = inbox.next_clock()
+        msg = inbox.next_clock(poll=poll)
         if msg.phase in ("start", "stop"):
             return msg
 
@@ -276,15 +365,32 @@ def _sleep_until(t_ns: int) -> None:
 
 
 def _follower_realtime(sc: Scenario, fid: str, gains: Gains, plant: Plant, inbox: Inbox,
-                       publish: Publish, stats: RunStats, speed: float) -> None:
+                       publish: Publish, stats: RunStats, speed: float,
+                       poll: Poll | None = None,
+                       emit: Callable[[Record], None] | None = None) -> None:
     swarm = sc.swarm
-    start = _wait_start(inbox)
+    start = _wait_start(inbox, poll)
     if start.phase == "stop":
+        plant.finish()
         return
     epoch, period_ns = start.stamp_ns, round(sc.dt_s * 1e9 / speed)
     core = FollowerCore(sc, gains, fid, epoch_ns=epoch)
+    vehicle = plant.wall_clock
+    spec = next(f for f in sc.followers if f.id == fid)
+    bus_limit_s = (spec.vehicle.bus_timeout_s if spec.vehicle else 3.0) / speed
+    bus_limit_s = max(bus_limit_s, min(1.0, bus_limit_s * speed))  # as the bridge's limits
+    senders = core.senders
+    if vehicle:
+        _sleep_until(epoch)
+        plant.engage()
+    engaged_at = time.monotonic()
     for k in range(sc.ticks):
         due = epoch + k * period_ns
+        if vehicle:  # an operator's command is acted on when it arrives, not next period
+            assert emit is not None
+            while (left := due - time.time_ns()) > 0 and inbox.wait(
+                    lambda: bool(inbox.commands), left / 1e9):
+                _operator_commands(fid, plant, inbox, emit)
         _sleep_until(due)
         if inbox.clock and any(m.phase == "stop" for m in inbox.clock):
             break
@@ -295,6 +401,15 @@ def _follower_realtime(sc: Scenario, fid: str, gains: Gains, plant: Plant, inbox
             fresh = [max(per.values(), key=lambda b: b.seq) for s, per in inbox.beacons.items()
                      if per and s != fid]
             states = [per_l[max(per_l)] for per_l in inbox.leaders.values() if per_l]
+            heard = max([inbox.last_heard.get(s, 0.0) for s in senders] + [engaged_at])
+        if vehicle:
+            assert emit is not None
+            _operator_commands(fid, plant, inbox, emit)
+            silent = time.monotonic() - heard
+            if plant.engaged and silent > bus_limit_s:
+                reason = f"nothing heard from any neighbour for {silent:.2f} s (bus lost?)"
+                emit(VehicleEvent(fid, time.time_ns(), "failsafe", f"{reason}; holding"))
+                plant.hold(reason)
         for b in fresh:
             if b.seq != core.heard_seq(b.agent_id) and b.tick <= k:
                 core.hear(b, k)
@@ -307,12 +422,15 @@ def _follower_realtime(sc: Scenario, fid: str, gains: Gains, plant: Plant, inbox
             stats.broadcasts += 1
             publish(key(swarm, "beacon", fid), encode(mine))
         u, tele = core.update(k, x, stats.deadline_misses)
-        _check_input(fid, u)
-        plant.apply(u)
+        if not vehicle:
+            _check_input(fid, u)
+        if plant.engaged:
+            plant.apply(u)  # a vehicle plant checks u itself: a bad one holds, never sent
         publish(key(swarm, "telemetry", fid), encode(tele))
         stats.ticks += 1
         if time.time_ns() > due + period_ns:  # the period's work ended after its deadline
             stats.deadline_misses += 1
+    plant.finish()  # a vehicle lands before the follower says done, so that is recorded
     publish(key(swarm, "ack", fid), encode(Ack(fid, stats.ticks, core.seq, "done", 0,
                                                stats.deadline_misses)))
     _wait_stop(inbox)
@@ -415,7 +533,7 @@ def run_clock(sc: Scenario, bus: Bus, clock: str = "lockstep", expect: tuple[str
     if clock == "realtime":
         epoch = time.time_ns() + 500_000_000
         send(ClockTick(0, epoch, "start"))
-        limit = sc.duration_s / (speed or 1.0) + 30.0
+        limit = sc.duration_s / (speed or 1.0) + DONE_WAIT_S
         inbox.wait(lambda: all(inbox.acks[a].phase == "done" for a in live()), limit)
         send(ClockTick(sc.ticks, time.time_ns(), "stop"))
         return sc.ticks, inbox.rejected

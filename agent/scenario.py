@@ -16,7 +16,7 @@ import math
 import re
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Final
 
@@ -25,14 +25,18 @@ from numpy.typing import NDArray
 
 from agent.errors import ScenarioError
 
-__all__ = [
+__all__ = [  # noqa: RUF022 (plain sorted(), as tests/unit/test_layout.py checks)
     "CouplingSpec",
     "Edge",
     "FollowerSpec",
+    "GeofenceSpec",
+    "INPUT_COMPONENTS",
     "LeaderSpec",
+    "STATE_COMPONENTS",
     "Scenario",
     "TopologySpec",
     "TriggerSpec",
+    "VehicleSpec",
     "apply_overrides",
     "load_scenario",
     "parse_override",
@@ -60,6 +64,62 @@ class LeaderSpec:
     v0: Matrix  # (n,)
 
 
+#: what an entry of ``vehicle.state`` may name: a NED position or velocity component
+STATE_COMPONENTS: Final = ("north", "east", "down", "v_north", "v_east", "v_down")
+#: what an entry of ``vehicle.input`` may name: all velocity or all acceleration setpoints
+INPUT_COMPONENTS: Final = ("v_north", "v_east", "v_down", "a_north", "a_east", "a_down")
+
+
+@dataclass(frozen=True)
+class GeofenceSpec:
+    """The companion-side fence, in the swarm's NED frame (altitudes above the vehicle's
+    own origin). ``shape`` "none" disables it; a box uses ``north_m`` and ``east_m``, a
+    cylinder ``center_m`` and ``radius_m``; both use the altitude band ``altitude_m``."""
+
+    shape: str  # "none" | "box" | "cylinder"
+    north_m: tuple[float, float] = (-math.inf, math.inf)
+    east_m: tuple[float, float] = (-math.inf, math.inf)
+    center_m: tuple[float, float] = (0.0, 0.0)
+    radius_m: float = math.inf
+    altitude_m: tuple[float, float] = (-math.inf, math.inf)
+    margin_m: float = 1.0
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    """How a follower's controller maps onto a MAVLink vehicle (the ``[vehicle]`` table).
+
+    ``state[i]`` names the NED component that is ``x[i]``; ``input[j]`` the setpoint
+    component that is ``u[j]`` (all velocities: type mask 0x0DC7, or all accelerations:
+    0x0C3F). Axes not in ``input`` are held by the bridge (altitude at the follower's
+    ``altitude_m``). Times are in the vehicle's seconds (divided by ``--speed`` on a
+    faster-than-real-time simulator).
+    """
+
+    state: tuple[str, ...]
+    input: tuple[str, ...]
+    frame: str  # "gps": vehicles placed by GLOBAL_POSITION_INT around origin; "local"
+    origin: tuple[float, float] | None  # latitude, longitude (deg) of the swarm frame
+    max_velocity_m_s: tuple[float, float, float]  # per axis N, E, D
+    max_acceleration_m_s2: tuple[float, float, float]
+    reject_factor: float  # |u| above reject_factor x its limit: a fault, hold, never sent
+    hold_gain_per_s: float  # P gain of the bridge's hold of axes not in `input`
+    telemetry_timeout_s: float
+    bus_timeout_s: float
+    connect_timeout_s: float
+    arm_timeout_s: float
+    takeoff_timeout_s: float
+    land_timeout_s: float
+    exit_action: str  # "land" | "hold": what leaving the plant leaves the vehicle doing
+    telemetry_hz: float
+    geofence: GeofenceSpec
+
+    @property
+    def input_kind(self) -> str:
+        """``"velocity"`` or ``"acceleration"``."""
+        return "acceleration" if self.input[0].startswith("a_") else "velocity"
+
+
 @dataclass(frozen=True)
 class FollowerSpec:
     id: str
@@ -69,6 +129,9 @@ class FollowerSpec:
     x0: Matrix  # (n,)
     eta0: Matrix  # (n,)
     plant: str  # plant backend URI, e.g. "linear:"
+    altitude_m: float | None = None  # vehicle: flight altitude above its origin
+    origin_ned_m: tuple[float, float] = (0.0, 0.0)  # vehicle, frame "local": its origin
+    vehicle: VehicleSpec | None = None  # the scenario's [vehicle] table, if any
 
 
 @dataclass(frozen=True)
@@ -349,7 +412,11 @@ def scenario_from_dict(raw: dict[str, Any], src: str = "<scenario>") -> Scenario
         x0 = fr.matrix("x0", (n,), " (the size of exosystem.S)")
         eta0 = fr.matrix("eta0", (n,), " (the size of exosystem.S)", default=list(x0))
         plant = fr.text("plant", "linear:")
-        followers.append(FollowerSpec(fid, A, B, K1, x0, eta0, plant))
+        altitude = fr.number("altitude_m", lo=0.0, lo_open=True) if fr.has("altitude_m") else None
+        fr.used.add("altitude_m")
+        origin_ned = tuple(fr.matrix("origin_ned_m", (2,), default=[0.0, 0.0]).tolist())
+        followers.append(FollowerSpec(fid, A, B, K1, x0, eta0, plant, altitude,
+                                      (origin_ned[0], origin_ned[1])))
         fr.finish()
     if not followers:
         raise top.err("followers", "expected at least one follower")
@@ -365,6 +432,16 @@ def scenario_from_dict(raw: dict[str, Any], src: str = "<scenario>") -> Scenario
     trigger = _trigger(top.sub("trigger"), dt_s)
     topology = _topology(top.sub("topology", required=True), dt_s,
                          {f.id for f in followers}, {ld.id for ld in leaders})
+    vehicle = None
+    if top.has("vehicle"):
+        vehicle = _vehicle(top.sub("vehicle"), n, followers[0].B.shape[1], trigger)
+        for f in followers:
+            fence = vehicle.geofence
+            if f.altitude_m is not None and not fence.altitude_m[0] <= f.altitude_m <= fence.altitude_m[1]:
+                raise ScenarioError(f"{src}: followers.{f.id}.altitude_m: expected within "
+                                    f"vehicle.geofence.altitude_m {list(fence.altitude_m)}, "
+                                    f"found {f.altitude_m:g}")
+        followers = [replace(f, vehicle=vehicle) for f in followers]
     top.finish()
 
     resolved: dict[str, Any] = {
@@ -374,7 +451,10 @@ def scenario_from_dict(raw: dict[str, Any], src: str = "<scenario>") -> Scenario
         "leaders": {ld.id: {"v0": ld.v0.tolist()} for ld in leaders},
         "followers": {f.id: {"A": f.A.tolist(), "B": f.B.tolist(),
                              **({"K1": f.K1.tolist()} if f.K1 is not None else {}),
-                             "x0": f.x0.tolist(), "eta0": f.eta0.tolist(), "plant": f.plant}
+                             "x0": f.x0.tolist(), "eta0": f.eta0.tolist(), "plant": f.plant,
+                             **({"altitude_m": f.altitude_m} if f.altitude_m is not None else {}),
+                             **({"origin_ned_m": list(f.origin_ned_m)}
+                                if f.origin_ned_m != (0.0, 0.0) else {})}
                       for f in followers},
         "observer": {"gamma": gamma},
         "coupling": vars(coupling).copy(),
@@ -387,6 +467,8 @@ def scenario_from_dict(raw: dict[str, Any], src: str = "<scenario>") -> Scenario
     }
     if trigger.max_silence_s is None:
         resolved["trigger"]["max_silence_s"] = 0  # 0: no heartbeat (see _trigger)
+    if vehicle is not None:
+        resolved["vehicle"] = _vehicle_resolved(vehicle)
     return Scenario(name, swarm, src, dt_s, duration_s, position, S, tuple(leaders),
                     tuple(followers), gamma, coupling, trigger, topology, record_every, resolved)
 
@@ -473,3 +555,113 @@ def _topology(r: _Reader, dt_s: float, followers: set[str], leaders: set[str]) -
     hysteresis = r.number("hysteresis", 0.0, lo=0.0)
     r.finish()
     return TopologySpec(switching, graphs, tuple(seq_raw), dwell_s, graph, radius, hysteresis)
+
+
+def _pair(r: _Reader, key: str, default: Any = ..., *, increasing: bool = True) -> tuple[float, float]:
+    lo, hi = r.matrix(key, (2,), default=default).tolist()
+    if increasing and not lo < hi:
+        raise r.err(key, f"expected [low, high] with low < high, found [{lo:g}, {hi:g}]")
+    return float(lo), float(hi)
+
+
+def _names(r: _Reader, key: str, options: tuple[str, ...], size: int, what: str) -> tuple[str, ...]:
+    value = r.get(key)
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        raise r.err(key, f"expected a list of {what} names, found {value!r}")
+    for v in value:
+        if v not in options:
+            raise r.err(key, f"unknown component {v!r} (known: {', '.join(options)})")
+    if len(set(value)) != len(value):
+        raise r.err(key, f"expected distinct components, found {value}")
+    if len(value) != size:
+        raise r.err(key, f"expected {size} components (one per {what} entry), found {len(value)}")
+    return tuple(value)
+
+
+def _vehicle(r: _Reader, n: int, m: int, trigger: TriggerSpec) -> VehicleSpec:
+    state = _names(r, "state", STATE_COMPONENTS, n, "state")
+    inp = _names(r, "input", INPUT_COMPONENTS, m, "input")
+    if len({c[:2] for c in inp}) != 1:
+        raise r.err("input", f"expected all velocity (v_...) or all acceleration (a_...) "
+                             f"setpoints, found {list(inp)}")
+    frame = r.choice("frame", ("gps", "local"), "gps")
+    origin = None
+    if frame == "gps":
+        lat, lon = r.matrix("origin", (2,), " (latitude, longitude in degrees)").tolist()
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            raise r.err("origin", f"expected a latitude and longitude, found [{lat:g}, {lon:g}]")
+        origin = (float(lat), float(lon))
+    elif r.has("origin"):
+        raise r.err("origin", "only with frame = \"gps\" (frame \"local\" places each "
+                              "vehicle by its followers.<id>.origin_ned_m)")
+
+    def triple(key: str, default: list[float]) -> tuple[float, float, float]:
+        a = r.matrix(key, (3,), " (north, east, down)", default=default)
+        if np.any(a <= 0):
+            raise r.err(key, f"expected positive limits, found {a.tolist()}")
+        return float(a[0]), float(a[1]), float(a[2])
+
+    vmax = triple("max_velocity_m_s", [3.0, 3.0, 1.0])
+    amax = triple("max_acceleration_m_s2", [2.0, 2.0, 1.0])
+    reject = r.number("reject_factor", 20.0, lo=1.0)
+    gain = r.number("hold_gain_per_s", 1.0, lo=0.0, lo_open=True)
+    telemetry_timeout = r.number("telemetry_timeout_s", 1.0, lo=0.0, lo_open=True)
+    bus_timeout = r.number("bus_timeout_s", 3.0, lo=0.0, lo_open=True)
+    if trigger.max_silence_s is not None and bus_timeout <= trigger.max_silence_s:
+        raise r.err("bus_timeout_s", f"expected more than trigger.max_silence_s "
+                                     f"({trigger.max_silence_s:g} s: a quiet neighbour is not "
+                                     f"a lost bus), found {bus_timeout:g}")
+    connect, arm, takeoff, land = (r.number(k, d, lo=0.0, lo_open=True) for k, d in
+                                   (("connect_timeout_s", 120.0), ("arm_timeout_s", 60.0),
+                                    ("takeoff_timeout_s", 60.0), ("land_timeout_s", 120.0)))
+    exit_action = r.choice("exit_action", ("land", "hold"), "land")
+    telemetry_hz = r.number("telemetry_hz", 5.0, lo=0.0, lo_open=True, hi=50.0)
+    fence = _geofence(r.sub("geofence"))
+    r.finish()
+    return VehicleSpec(state, inp, frame, origin, vmax, amax, reject, gain, telemetry_timeout,
+                       bus_timeout, connect, arm, takeoff, land, exit_action, telemetry_hz, fence)
+
+
+def _geofence(r: _Reader) -> GeofenceSpec:
+    shape = r.choice("shape", ("none", "box", "cylinder"), "none")
+    if shape == "none":
+        r.finish()
+        return GeofenceSpec("none")
+    altitude = _pair(r, "altitude_m", [0.5, 120.0])
+    if altitude[0] < 0:
+        raise r.err("altitude_m", f"expected altitudes >= 0, found {list(altitude)}")
+    margin = r.number("margin_m", 1.0, lo=0.0)
+    if shape == "box":
+        fence = GeofenceSpec(shape, north_m=_pair(r, "north_m"), east_m=_pair(r, "east_m"),
+                             altitude_m=altitude, margin_m=margin)
+    else:
+        center = r.matrix("center_m", (2,), " (north, east)", default=[0.0, 0.0]).tolist()
+        fence = GeofenceSpec(shape, center_m=(float(center[0]), float(center[1])),
+                             radius_m=r.number("radius_m", lo=0.0, lo_open=True),
+                             altitude_m=altitude, margin_m=margin)
+    r.finish()
+    return fence
+
+
+def _vehicle_resolved(v: VehicleSpec) -> dict[str, Any]:
+    g = v.geofence
+    fence: dict[str, Any] = {"shape": g.shape}
+    if g.shape != "none":
+        fence.update({"altitude_m": list(g.altitude_m), "margin_m": g.margin_m})
+        if g.shape == "box":
+            fence.update({"north_m": list(g.north_m), "east_m": list(g.east_m)})
+        else:
+            fence.update({"center_m": list(g.center_m), "radius_m": g.radius_m})
+    out: dict[str, Any] = {
+        "state": list(v.state), "input": list(v.input), "frame": v.frame,
+        "max_velocity_m_s": list(v.max_velocity_m_s),
+        "max_acceleration_m_s2": list(v.max_acceleration_m_s2),
+        "reject_factor": v.reject_factor, "hold_gain_per_s": v.hold_gain_per_s,
+        "telemetry_timeout_s": v.telemetry_timeout_s, "bus_timeout_s": v.bus_timeout_s,
+        "connect_timeout_s": v.connect_timeout_s, "arm_timeout_s": v.arm_timeout_s,
+        "takeoff_timeout_s": v.takeoff_timeout_s, "land_timeout_s": v.land_timeout_s,
+        "exit_action": v.exit_action, "telemetry_hz": v.telemetry_hz, "geofence": fence,
+    }
+    if v.origin is not None:
+        out["origin"] = list(v.origin)
+    return out

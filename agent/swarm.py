@@ -33,9 +33,12 @@ from agent.errors import CorralError, WireError
 from agent.scenario import Scenario
 from agent.wire import Beacon, ClockTick, Telemetry, decode, decode_keyed, key
 
-__all__ = ["Child", "SwarmProcesses", "SwarmResult", "hub_configs", "run_swarm"]
+__all__ = ["Child", "MAVLINK_SIM", "SwarmProcesses", "SwarmResult", "hub_configs", "run_swarm"]  # noqa: RUF022
 
 STOP_TIMEOUT_S = 10.0
+#: the plant "URI" that asks for a simulated vehicle: one per such follower, in one
+#: ``vehicles`` child (bridge._mavlink_sims), each follower pointed at its own over TCP
+MAVLINK_SIM = "mavlink-sim"
 
 
 @dataclass
@@ -107,13 +110,28 @@ class SwarmProcesses:
         if speed:
             common += ["--speed", repr(speed)]
         cli = [sys.executable, "-m", "agent.cli"]
-        argv = {"recorder": [*cli, "record", *common, "--out", str(self.session)]}
+        argv: dict[str, list[str]] = {}
+        plants = dict(plants or {})
+        sims = [f.id for f in sc.followers if plants.get(f.id) == MAVLINK_SIM]
+        if sims:  # started first; their followers retry connecting until they listen
+            ports = {fid: _free_port() for fid in sims}
+            argv["vehicles"] = [sys.executable, "-m", "bridge._mavlink_sims", scenario_path,
+                                *[a for o in overrides for a in ("--set", o)],
+                                *[a for fid in sims for a in ("--port", f"{fid}={ports[fid]}")],
+                                "--speedup", repr(speed or 1.0)]
+            for fid in sims:
+                sysid = sc.follower_ids.index(fid) + 1
+                plants[fid] = f"mavlink+tcp://127.0.0.1:{ports[fid]}?sysid={sysid}"
+        #: children that run until stopped (not waited for at the end of the run)
+        self.services = frozenset(argv)
+        argv["recorder"] = [*cli, "record", *common, "--out", str(self.session)]
         for ld in sc.leaders:
             argv[ld.id] = [*cli, "agent", *common, "--id", ld.id]
         for f in sc.followers:
-            extra = ["--plant", plants[f.id]] if plants and f.id in plants else []
+            extra = ["--plant", plants[f.id]] if f.id in plants else []
             argv[f.id] = [*cli, "agent", *common, "--id", f.id, *extra]
         argv["clock"] = [*cli, "clock", *common, "--expect", "recorder"]
+        self.plants = plants
         self.children = {name: Child(name, a, self.logs / f"{name}.log") for name, a in argv.items()}
         self.env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.hub: ZenohBus | None = None
@@ -126,7 +144,9 @@ class SwarmProcesses:
 
     def __exit__(self, *exc: object) -> None:
         try:
-            _stop_all(list(self.children.values()))
+            # vehicles last: a follower leaving by SIGINT still lands its vehicle
+            _stop_all([c for n, c in self.children.items() if n not in self.services])
+            _stop_all([c for n, c in self.children.items() if n in self.services])
         finally:
             for c in self.children.values():
                 c.finish()
@@ -152,7 +172,7 @@ class SwarmProcesses:
 
     def supervise(self, ignore: Sequence[str] = ()) -> None:
         _supervise([c for n, c in self.children.items() if n not in ignore],
-                   self.children["clock"], self.children["recorder"])
+                   self.children["clock"], self.children["recorder"], self.services)
 
     def exit_codes(self) -> dict[str, int | None]:
         return {n: (c.proc.returncode if c.proc else None) for n, c in self.children.items()}
@@ -211,8 +231,10 @@ def run_swarm(sc: Scenario, scenario_path: str, overrides: Sequence[str], out: P
     return result
 
 
-def _supervise(children: list[Child], clock_child: Child, recorder: Child) -> None:
-    """Wait for the clock and the recorder to finish; a failure stops everyone."""
+def _supervise(children: list[Child], clock_child: Child, recorder: Child,
+               services: frozenset[str] = frozenset()) -> None:
+    """Wait for the clock and the recorder to finish; a failure stops everyone.
+    ``services`` (simulated vehicles) are not waited for: they run until stopped."""
     while True:
         for c in children:
             assert c.proc is not None
@@ -227,6 +249,8 @@ def _supervise(children: list[Child], clock_child: Child, recorder: Child) -> No
             deadline = time.monotonic() + STOP_TIMEOUT_S
             for c in children:
                 assert c.proc is not None
+                if c.name in services:
+                    continue
                 try:
                     c.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
                 except subprocess.TimeoutExpired:

@@ -17,6 +17,10 @@ Key expressions (and MCAP topics), under a swarm name ``<swarm>``::
     corral/<swarm>/clock            ClockTick     the clock's word to every agent
     corral/<swarm>/ack/<id>         Ack           an agent's word to the clock
     corral/<swarm>/alive/<id>       (liveliness token; recorded as Presence)
+    corral/<swarm>/vehicle/<id>     VehicleState  a MAVLink follower's vehicle: pose, mode, battery
+    corral/<swarm>/lifecycle/<id>   Lifecycle     a vehicle follower's lifecycle transition
+    corral/<swarm>/event/<id>       VehicleEvent  geofence, failsafe, operator command, autopilot text
+    corral/<swarm>/cmd/<id>         Command       an operator's land / hold / kill for follower <id>
 
 Decoding validates type, shape, finiteness and schema version, and raises
 :class:`WireError`; callers on a control loop count and drop, they never re-raise.
@@ -32,14 +36,18 @@ from typing import Any, ClassVar, Final
 
 from agent.errors import WireError
 
-__all__ = [
+__all__ = [  # noqa: RUF022 (plain sorted(), as tests/unit/test_layout.py checks)
     "ACK_PHASES",
     "Ack",
     "Beacon",
     "CLOCK_PHASES",
+    "COMMAND_ACTIONS",
     "ClockTick",
+    "Command",
     "Dims",
+    "LIFECYCLE_STATES",
     "LeaderState",
+    "Lifecycle",
     "MAX_PAYLOAD_BYTES",
     "Presence",
     "Record",
@@ -47,6 +55,9 @@ __all__ = [
     "TRIGGER_REASONS",
     "Telemetry",
     "TopologyEvent",
+    "VEHICLE_EVENTS",
+    "VehicleEvent",
+    "VehicleState",
     "decode",
     "decode_keyed",
     "encode",
@@ -92,6 +103,30 @@ def _int(value: Any, field: str, minimum: int = 0) -> int:
 def _ident(value: Any, field: str) -> str:
     if not isinstance(value, str) or not _ID_RE.fullmatch(value):
         raise WireError(f"{field}: expected an agent id, found {value!r}")
+    return value
+
+
+def _text(value: Any, field: str, max_len: int) -> str:
+    if not isinstance(value, str) or len(value) > max_len:
+        raise WireError(f"{field}: expected a string of at most {max_len} characters, "
+                        f"found {value!r:.80}")
+    return value
+
+
+def _choice(value: Any, field: str, options: tuple[str, ...]) -> str:
+    if value not in options:
+        raise WireError(f"{field}: expected one of {options}, found {value!r:.80}")
+    return str(value)
+
+
+def _num(value: Any, field: str) -> float:
+    (f,) = _vec([value], field, 1)
+    return f
+
+
+def _bool(value: Any, field: str) -> bool:
+    if not isinstance(value, bool):
+        raise WireError(f"{field}: expected a boolean, found {type(value).__name__}")
     return value
 
 
@@ -319,9 +354,149 @@ class Presence:
                    _int(obj.get("stamp_ns"), "stamp_ns"))
 
 
-Record = Beacon | LeaderState | Telemetry | TopologyEvent | ClockTick | Ack | Presence
+#: a vehicle follower's lifecycle (bridge.mavlink.Lifecycle), in order of a normal flight
+LIFECYCLE_STATES: Final = ("connecting", "ready", "armed", "airborne", "engaged", "holding",
+                           "landing", "done")
+VEHICLE_EVENTS: Final = ("fence", "failsafe", "command", "warning", "statustext")
+COMMAND_ACTIONS: Final = ("land", "hold", "kill")
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    """A MAVLink follower's vehicle as its bridge last heard it (``vehicle/<id>``).
+
+    Frames: ``position_ned_m`` and ``velocity_ned_m_s`` are in the swarm's NED frame
+    (metres north, east, down of the scenario's origin; altitude is ``-down``);
+    ``attitude_rad`` is roll, pitch, yaw (yaw from north, clockwise). ``battery_v`` < 0
+    and ``battery_pct`` = -1 mean unknown; ``link_quality`` is the fraction of the
+    vehicle's frames received (from sequence gaps); ``uid`` is AUTOPILOT_VERSION's uid in
+    hex, or "" where the vehicle does not give one.
+    """
+
+    kind: ClassVar[str] = "vehicle"
+    agent_id: str
+    stamp_ns: int
+    sysid: int
+    autopilot: str
+    uid: str
+    lifecycle: str
+    mode: str
+    armed: bool
+    position_ned_m: tuple[float, ...]
+    velocity_ned_m_s: tuple[float, ...]
+    attitude_rad: tuple[float, ...]
+    battery_v: float = -1.0
+    battery_pct: int = -1
+    link_quality: float = 1.0
+    telemetry_age_s: float = 0.0
+    schema: int = SCHEMA_VERSION
+
+    @classmethod
+    def from_obj(cls, obj: dict[str, Any], dims: Dims | None = None) -> VehicleState:
+        sysid = _int(obj.get("sysid"), "sysid")
+        if sysid > 255:
+            raise WireError(f"sysid: {sysid} out of range")
+        pct = obj.get("battery_pct", -1)
+        if isinstance(pct, bool) or not isinstance(pct, int) or not -1 <= pct <= 100:
+            raise WireError(f"battery_pct: expected -1..100, found {pct!r:.40}")
+        quality = _num(obj.get("link_quality", 1.0), "link_quality")
+        if not 0.0 <= quality <= 1.0:
+            raise WireError(f"link_quality: expected 0..1, found {quality}")
+        age = _num(obj.get("telemetry_age_s", 0.0), "telemetry_age_s")
+        if age < 0:
+            raise WireError(f"telemetry_age_s: negative {age}")
+        return cls(
+            agent_id=_ident(obj.get("agent_id"), "agent_id"),
+            stamp_ns=_int(obj.get("stamp_ns"), "stamp_ns"),
+            sysid=sysid,
+            autopilot=_text(obj.get("autopilot"), "autopilot", 32),
+            uid=_text(obj.get("uid"), "uid", 64),
+            lifecycle=_choice(obj.get("lifecycle"), "lifecycle", LIFECYCLE_STATES),
+            mode=_text(obj.get("mode"), "mode", 32),
+            armed=_bool(obj.get("armed"), "armed"),
+            position_ned_m=_vec(obj.get("position_ned_m"), "position_ned_m", 3),
+            velocity_ned_m_s=_vec(obj.get("velocity_ned_m_s"), "velocity_ned_m_s", 3),
+            attitude_rad=_vec(obj.get("attitude_rad"), "attitude_rad", 3),
+            battery_v=_num(obj.get("battery_v", -1.0), "battery_v"),
+            battery_pct=pct,
+            link_quality=quality,
+            telemetry_age_s=age,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class Lifecycle:
+    """A vehicle follower moved from ``previous`` to ``state`` (``lifecycle/<id>``)."""
+
+    kind: ClassVar[str] = "lifecycle"
+    agent_id: str
+    stamp_ns: int
+    state: str
+    previous: str
+    reason: str = ""
+    schema: int = SCHEMA_VERSION
+
+    @classmethod
+    def from_obj(cls, obj: dict[str, Any], dims: Dims | None = None) -> Lifecycle:
+        return cls(
+            agent_id=_ident(obj.get("agent_id"), "agent_id"),
+            stamp_ns=_int(obj.get("stamp_ns"), "stamp_ns"),
+            state=_choice(obj.get("state"), "state", LIFECYCLE_STATES),
+            previous=_choice(obj.get("previous"), "previous", LIFECYCLE_STATES),
+            reason=_text(obj.get("reason", ""), "reason", 200),
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleEvent:
+    """Something a vehicle follower's bridge did or saw (``event/<id>``): it stopped at
+    the geofence, a failsafe fired, an operator command arrived, a warning, or a
+    STATUSTEXT from the autopilot."""
+
+    kind: ClassVar[str] = "event"
+    agent_id: str
+    stamp_ns: int
+    event: str
+    detail: str
+    schema: int = SCHEMA_VERSION
+
+    @classmethod
+    def from_obj(cls, obj: dict[str, Any], dims: Dims | None = None) -> VehicleEvent:
+        return cls(
+            agent_id=_ident(obj.get("agent_id"), "agent_id"),
+            stamp_ns=_int(obj.get("stamp_ns"), "stamp_ns"),
+            event=_choice(obj.get("event"), "event", VEHICLE_EVENTS),
+            detail=_text(obj.get("detail"), "detail", 200),
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """An operator's command to follower ``agent_id`` (``cmd/<id>``): ``land``, ``hold``
+    (stop where it is and keep holding) or ``kill`` (disarm at once, even in the air)."""
+
+    kind: ClassVar[str] = "cmd"
+    agent_id: str
+    stamp_ns: int
+    action: str
+    source: str = "operator"
+    schema: int = SCHEMA_VERSION
+
+    @classmethod
+    def from_obj(cls, obj: dict[str, Any], dims: Dims | None = None) -> Command:
+        return cls(
+            agent_id=_ident(obj.get("agent_id"), "agent_id"),
+            stamp_ns=_int(obj.get("stamp_ns"), "stamp_ns"),
+            action=_choice(obj.get("action"), "action", COMMAND_ACTIONS),
+            source=_text(obj.get("source", "operator"), "source", 64),
+        )
+
+
+Record = (Beacon | LeaderState | Telemetry | TopologyEvent | ClockTick | Ack | Presence
+          | VehicleState | Lifecycle | VehicleEvent | Command)
 _TYPES: Final[dict[str, type[Record]]] = {
-    t.kind: t for t in (Beacon, LeaderState, Telemetry, TopologyEvent, ClockTick, Ack, Presence)
+    t.kind: t for t in (Beacon, LeaderState, Telemetry, TopologyEvent, ClockTick, Ack, Presence,
+                        VehicleState, Lifecycle, VehicleEvent, Command)
 }
 
 
@@ -447,6 +622,42 @@ _SCHEMAS: Final[dict[str, dict[str, Any]]] = {
         "stamp_ns": {"type": "integer"},
         "deadline_misses": {"type": "integer"},
     },
+    "vehicle": {
+        "agent_id": {"type": "string"},
+        "stamp_ns": {"type": "integer"},
+        "sysid": {"type": "integer"},
+        "autopilot": {"type": "string"},
+        "uid": {"type": "string"},
+        "lifecycle": {"type": "string", "enum": list(LIFECYCLE_STATES)},
+        "mode": {"type": "string"},
+        "armed": {"type": "boolean"},
+        "position_ned_m": _VEC,
+        "velocity_ned_m_s": _VEC,
+        "attitude_rad": _VEC,
+        "battery_v": {"type": "number"},
+        "battery_pct": {"type": "integer"},
+        "link_quality": {"type": "number"},
+        "telemetry_age_s": {"type": "number"},
+    },
+    "lifecycle": {
+        "agent_id": {"type": "string"},
+        "stamp_ns": {"type": "integer"},
+        "state": {"type": "string", "enum": list(LIFECYCLE_STATES)},
+        "previous": {"type": "string", "enum": list(LIFECYCLE_STATES)},
+        "reason": {"type": "string"},
+    },
+    "event": {
+        "agent_id": {"type": "string"},
+        "stamp_ns": {"type": "integer"},
+        "event": {"type": "string", "enum": list(VEHICLE_EVENTS)},
+        "detail": {"type": "string"},
+    },
+    "cmd": {
+        "agent_id": {"type": "string"},
+        "stamp_ns": {"type": "integer"},
+        "action": {"type": "string", "enum": list(COMMAND_ACTIONS)},
+        "source": {"type": "string"},
+    },
 }
 
 
@@ -462,7 +673,8 @@ def json_schema(kind: str) -> dict[str, Any]:
     }
 
 
-_KINDS_WITH_ID: Final = ("beacon", "leader", "telemetry", "ack", "alive", "cmd")
+_KINDS_WITH_ID: Final = ("beacon", "leader", "telemetry", "ack", "alive", "cmd", "vehicle",
+                         "lifecycle", "event")
 _KINDS_WITHOUT_ID: Final = ("topology", "clock")
 
 

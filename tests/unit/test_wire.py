@@ -15,18 +15,25 @@ from agent.errors import WireError
 from agent.wire import (
     ACK_PHASES,
     CLOCK_PHASES,
+    COMMAND_ACTIONS,
+    LIFECYCLE_STATES,
     MAX_PAYLOAD_BYTES,
     SCHEMA_VERSION,
     TRIGGER_REASONS,
+    VEHICLE_EVENTS,
     Ack,
     Beacon,
     ClockTick,
+    Command,
     Dims,
     LeaderState,
+    Lifecycle,
     Presence,
     Record,
     Telemetry,
     TopologyEvent,
+    VehicleEvent,
+    VehicleState,
     decode,
     encode,
 )
@@ -54,12 +61,32 @@ clock_ticks = st.builds(ClockTick, tick=u63, stamp_ns=u63, phase=st.sampled_from
 acks = st.builds(Ack, agent_id=ids, tick=u63, seq=u63, phase=st.sampled_from(ACK_PHASES),
                  stamp_ns=u63, deadline_misses=u63)
 presences = st.builds(Presence, agent_id=ids, alive=st.booleans(), stamp_ns=u63)
-records = st.one_of(beacons, leaders, telemetries, topologies, clock_ticks, acks, presences)
+vec3 = st.tuples(finite, finite, finite)
+short_text = st.text(max_size=32)
+vehicles = st.builds(VehicleState, agent_id=ids, stamp_ns=u63,
+                     sysid=st.integers(min_value=0, max_value=255), autopilot=short_text,
+                     uid=st.text(alphabet="0123456789abcdef", max_size=64),
+                     lifecycle=st.sampled_from(LIFECYCLE_STATES), mode=short_text,
+                     armed=st.booleans(), position_ned_m=vec3, velocity_ned_m_s=vec3,
+                     attitude_rad=vec3, battery_v=finite,
+                     battery_pct=st.integers(min_value=-1, max_value=100),
+                     link_quality=st.floats(min_value=0.0, max_value=1.0),
+                     telemetry_age_s=st.floats(min_value=0.0, allow_infinity=False))
+lifecycles = st.builds(Lifecycle, agent_id=ids, stamp_ns=u63,
+                       state=st.sampled_from(LIFECYCLE_STATES),
+                       previous=st.sampled_from(LIFECYCLE_STATES), reason=st.text(max_size=200))
+events = st.builds(VehicleEvent, agent_id=ids, stamp_ns=u63, event=st.sampled_from(VEHICLE_EVENTS),
+                   detail=st.text(max_size=200))
+commands = st.builds(Command, agent_id=ids, stamp_ns=u63, action=st.sampled_from(COMMAND_ACTIONS),
+                     source=st.text(max_size=64))
+records = st.one_of(beacons, leaders, telemetries, topologies, clock_ticks, acks, presences,
+                    vehicles, lifecycles, events, commands)
 
 
 def test_the_strategies_cover_every_record_type() -> None:
     assert set(Record.__args__) == {Beacon, LeaderState, Telemetry, TopologyEvent,  # type: ignore[attr-defined]
-                                    ClockTick, Ack, Presence}
+                                    ClockTick, Ack, Presence, VehicleState, Lifecycle,
+                                    VehicleEvent, Command}
 
 
 def bits(value: Any) -> Any:

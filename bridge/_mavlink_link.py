@@ -1,0 +1,620 @@
+"""The MAVLink side of the bridge: plant URIs, transports, and one I/O thread per vehicle.
+
+URIs (query parameters are optional; unknown ones are errors)::
+
+    mavlink+tcp://HOST:PORT?sysid=N                  ArduPilot SITL: tcp 127.0.0.1:5760
+    mavlink+udp://HOST:PORT?mode=udpin               listen (default; PX4 SITL's offboard
+                                                     link sends to 14540: 0.0.0.0:14540)
+    mavlink+udp://HOST:PORT?mode=udpout              send to HOST:PORT first (vehicle-sim)
+    mavlink+serial:///dev/ttyACM0?baud=921600        a flight controller's serial port
+    ... &source_system=255&source_component=191      our own ids (MAV_COMP_ID_ONBOARD_COMPUTER)
+    ... &key=/path/to/keyfile                        MAVLink 2 signing (32 bytes, 64 hex
+                                                     digits, or a passphrase as MAVProxy)
+
+``sysid`` is the vehicle's system id: the link talks to that vehicle only (without it,
+to the first autopilot it hears). Messages are MAVLink 2 (pymavlink's ardupilotmega
+dialect, a superset of common), sent from ``source_system``/``source_component``.
+
+:class:`MavLink` owns the transport and one thread (``mavlink-<id>``) that reads and
+decodes, sends our HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER) at 1 Hz, and calls an
+``on_tick`` hook at a fixed wall rate. pymavlink message objects stay in this module:
+what the vehicle said is kept as plain values in :class:`VehicleView`, read under
+:attr:`MavLink.cond`. Sending is thread-safe (one lock around the codec and the socket).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import hashlib
+import logging
+import math
+import select
+import socket
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+from urllib.parse import parse_qsl, urlsplit
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from agent.errors import PlantError
+
+__all__ = ["LinkSpec", "MavLink", "VehicleView", "parse_uri"]
+
+_log = logging.getLogger("corral.mavlink")
+
+MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER = 6, 18
+MAV_AUTOPILOT_INVALID = 8
+MAV_STATE_ACTIVE = 4
+MAV_FRAME_LOCAL_NED = 1
+_NOT_VEHICLES = frozenset({MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER, 26, 27, 30})  # +gimbal, adsb, camera
+_SIGNING_EPOCH_S = 1420070400  # MAVLink 2 signing timestamps count from 2015-01-01
+_QUERY_KEYS = frozenset({"sysid", "mode", "baud", "source_system", "source_component", "key"})
+
+
+@dataclass(frozen=True)
+class LinkSpec:
+    """A parsed plant URI."""
+
+    uri: str
+    transport: str  # "tcp" | "udpin" | "udpout" | "serial"
+    host: str = ""
+    port: int = 0
+    device: str = ""
+    baud: int = 115200
+    sysid: int | None = None
+    source_system: int = 255
+    source_component: int = 191
+    signing_key: bytes | None = None
+
+    def describe(self) -> str:
+        if self.transport == "serial":
+            return f"serial {self.device} at {self.baud} baud"
+        return f"{self.transport} {self.host}:{self.port}"
+
+
+def _read_key(uri: str, path: str) -> bytes:
+    try:
+        raw = Path(path).read_bytes()
+    except OSError as exc:
+        raise PlantError(f"plant {uri!r}: signing key {path}: {exc.strerror or exc}") from None
+    if len(raw) == 32:
+        return raw
+    text = raw.decode("utf-8", "replace").strip()
+    if not text:
+        raise PlantError(f"plant {uri!r}: signing key {path} is empty")
+    if len(text) == 64:
+        with contextlib.suppress(ValueError):
+            return bytes.fromhex(text)
+    return hashlib.sha256(text.encode("utf-8")).digest()
+
+
+def parse_uri(uri: str) -> LinkSpec:
+    """Parse a ``mavlink+...`` URI; raises PlantError naming what is wrong."""
+
+    def bad(msg: str) -> PlantError:
+        return PlantError(f"plant {uri!r}: {msg}")
+
+    try:
+        parts = urlsplit(uri)
+        port = parts.port
+    except ValueError as exc:
+        raise bad(f"not a URI ({exc})") from None
+    scheme = parts.scheme
+    query = dict(parse_qsl(parts.query, keep_blank_values=True, strict_parsing=False))
+    unknown = sorted(set(query) - _QUERY_KEYS)
+    if unknown:
+        raise bad(f"unknown parameter {unknown[0]!r} (known: {', '.join(sorted(_QUERY_KEYS))})")
+    if parts.fragment:
+        raise bad("a fragment (#...) means nothing here")
+
+    def integer(name: str, lo: int, hi: int, default: int | None) -> int | None:
+        if name not in query:
+            return default
+        try:
+            value = int(query[name])
+        except ValueError:
+            raise bad(f"{name}: expected an integer, found {query[name]!r}") from None
+        if not lo <= value <= hi:
+            raise bad(f"{name}: expected {lo}..{hi}, found {value}")
+        return value
+
+    sysid = integer("sysid", 1, 255, None)
+    src_sys = integer("source_system", 1, 255, 255)
+    src_comp = integer("source_component", 1, 255, 191)
+    assert src_sys is not None and src_comp is not None
+    key = _read_key(uri, query["key"]) if "key" in query else None
+    common: dict[str, Any] = {"uri": uri, "sysid": sysid, "source_system": src_sys,
+                              "source_component": src_comp, "signing_key": key}
+    if scheme in ("mavlink+tcp", "mavlink+udp"):
+        if "baud" in query:
+            raise bad("baud is for mavlink+serial")
+        if not parts.hostname or port is None or parts.path not in ("", "/"):
+            raise bad("expected HOST:PORT, e.g. mavlink+tcp://127.0.0.1:5760")
+        if port == 0:
+            raise bad("port 0 is not a vehicle's port")
+        if scheme == "mavlink+tcp":
+            if "mode" in query:
+                raise bad("mode is for mavlink+udp (udpin or udpout)")
+            return LinkSpec(transport="tcp", host=parts.hostname, port=port, **common)
+        mode = query.get("mode", "udpin")
+        if mode not in ("udpin", "udpout"):
+            raise bad(f"mode: expected udpin or udpout, found {mode!r}")
+        return LinkSpec(transport=mode, host=parts.hostname, port=port, **common)
+    if scheme == "mavlink+serial":
+        if parts.netloc or not parts.path.startswith("/"):
+            raise bad("expected mavlink+serial:///dev/DEVICE?baud=N")
+        if "mode" in query:
+            raise bad("mode is for mavlink+udp (udpin or udpout)")
+        baud = integer("baud", 50, 20_000_000, 115200)
+        assert baud is not None
+        return LinkSpec(transport="serial", device=parts.path, baud=baud, **common)
+    raise bad("expected mavlink+tcp://, mavlink+udp:// or mavlink+serial://")
+
+
+# --------------------------------------------------------------------- transports
+
+
+class _LinkDown(Exception):
+    """The transport lost its peer (TCP closed); the thread tries to reconnect."""
+
+
+class _Transport(Protocol):
+    def fileno(self) -> int: ...
+
+    def read(self) -> bytes: ...
+
+    def write(self, data: bytes) -> None: ...
+
+    def reconnect(self) -> bool: ...
+
+    def close(self) -> None: ...
+
+
+class _Tcp:
+    def __init__(self, host: str, port: int, deadline: float) -> None:
+        self.addr = (host, port)
+        last: OSError | None = None
+        while True:
+            try:
+                self.sock = socket.create_connection(self.addr, timeout=1.0)
+                break
+            except OSError as exc:  # the vehicle may not be listening yet
+                last = exc
+                if time.monotonic() > deadline:
+                    raise PlantError(f"cannot connect to tcp {host}:{port}: "
+                                     f"{last.strerror or last}") from None
+                time.sleep(0.2)
+        self._setup()
+
+    def _setup(self) -> None:
+        self.sock.setblocking(False)
+        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def read(self) -> bytes:
+        try:
+            data = self.sock.recv(65536)
+        except BlockingIOError:
+            return b""
+        except OSError as exc:
+            raise _LinkDown(str(exc)) from None
+        if not data:
+            raise _LinkDown("closed by the vehicle")
+        return data
+
+    def write(self, data: bytes) -> None:
+        try:
+            self.sock.sendall(data)
+        except (BlockingIOError, InterruptedError):
+            pass  # a full send buffer: this frame is lost, the stream goes on
+        except OSError as exc:
+            if exc.errno not in (errno.EPIPE, errno.ECONNRESET, errno.EBADF):
+                raise
+
+    def reconnect(self) -> bool:
+        with contextlib.suppress(OSError):
+            self.sock.close()
+        try:
+            self.sock = socket.create_connection(self.addr, timeout=0.5)
+        except OSError:
+            self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            return False
+        self._setup()
+        return True
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class _Udp:
+    def __init__(self, host: str, port: int, listen: bool) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.peer: tuple[str, int] | None = None
+        try:
+            if listen:
+                self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                self.sock.bind((host, port))
+            else:
+                self.peer = (socket.gethostbyname(host), port)
+                self.sock.bind(("0.0.0.0" if host not in ("127.0.0.1", "localhost") else
+                                "127.0.0.1", 0))
+        except OSError as exc:
+            self.sock.close()
+            raise PlantError(f"cannot open udp {host}:{port}: {exc.strerror or exc}") from None
+        self.listen = listen
+        self.sock.setblocking(False)
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def read(self) -> bytes:
+        try:
+            data, addr = self.sock.recvfrom(65536)
+        except (BlockingIOError, ConnectionRefusedError):
+            return b""
+        if self.listen:
+            self.peer = addr  # reply to whoever sent last, as MAVProxy's udpin does
+        return data
+
+    def write(self, data: bytes) -> None:
+        if self.peer is not None:
+            with contextlib.suppress(BlockingIOError, ConnectionRefusedError):
+                self.sock.sendto(data, self.peer)
+
+    def reconnect(self) -> bool:
+        return True
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class _Serial:
+    def __init__(self, device: str, baud: int) -> None:
+        try:
+            import serial  # type: ignore[import-untyped]  # pyserial, only for serial links
+        except ModuleNotFoundError:
+            raise PlantError("mavlink+serial needs pyserial (pip install pyserial)") from None
+        try:
+            self.port = serial.Serial(device, baud, timeout=0, write_timeout=0.1)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise PlantError(f"cannot open serial {device}: {exc}") from None
+        self._errors: tuple[type[BaseException], ...] = (serial.SerialException, OSError)
+
+    def fileno(self) -> int:
+        return int(self.port.fileno())
+
+    def read(self) -> bytes:
+        try:
+            return bytes(self.port.read(max(1, self.port.in_waiting)))
+        except self._errors as exc:
+            raise _LinkDown(str(exc)) from None
+
+    def write(self, data: bytes) -> None:
+        with contextlib.suppress(*self._errors):
+            self.port.write(data)
+
+    def reconnect(self) -> bool:
+        return False
+
+    def close(self) -> None:
+        self.port.close()
+
+
+def _open_transport(spec: LinkSpec, deadline: float) -> _Transport:
+    if spec.transport == "tcp":
+        return _Tcp(spec.host, spec.port, deadline)
+    if spec.transport in ("udpin", "udpout"):
+        return _Udp(spec.host, spec.port, listen=spec.transport == "udpin")
+    return _Serial(spec.device, spec.baud)
+
+
+# --------------------------------------------------------------------- the vehicle view
+
+
+@dataclass(frozen=True)
+class Heartbeat:
+    type: int
+    autopilot: int
+    base_mode: int
+    custom_mode: int
+    system_status: int
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & 128)  # MAV_MODE_FLAG_SAFETY_ARMED
+
+
+@dataclass
+class VehicleView:
+    """What the vehicle said last, as plain values (guarded by :attr:`MavLink.cond`).
+
+    Positions are the vehicle's own LOCAL_POSITION_NED (m, from its EKF origin);
+    ``*_wall`` are ``time.monotonic()`` of arrival; counters only grow.
+    """
+
+    sysid: int = 0
+    compid: int = 0
+    heartbeat: Heartbeat | None = None
+    heartbeats: int = 0
+    heartbeat_wall: float = 0.0
+    position_ned_m: tuple[float, float, float] | None = None
+    velocity_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    local_boot_ms: int = 0
+    local_wall: float = 0.0
+    locals: int = 0
+    first_local: tuple[float, int] | None = None  # (wall, time_boot_ms): the vehicle's clock rate
+    global_deg: tuple[float, float] | None = None  # lat, lon of a fix
+    global_local: tuple[float, float] | None = None  # local north, east at that fix
+    relative_alt_m: float | None = None
+    attitude_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    battery_v: float = -1.0
+    battery_pct: int = -1
+    ekf_flags: int | None = None
+    landed_state: int | None = None
+    uids: set[str] = field(default_factory=set)
+    versions: int = 0
+    acks: dict[int, tuple[int, int]] = field(default_factory=dict)  # command -> (result, serial)
+    ack_serial: int = 0
+    params: dict[str, tuple[float, int]] = field(default_factory=dict)  # name -> (raw, type)
+    texts: deque[tuple[int, str]] = field(default_factory=lambda: deque(maxlen=64))
+    other_sysids: set[int] = field(default_factory=set)
+    received: int = 0
+    lost: int = 0
+    last_rx_wall: float = 0.0
+    link_up: bool = True
+    bad_frames: int = 0
+
+
+class MavLink:
+    """One vehicle over one transport, served by one I/O thread.
+
+    Entering opens the transport (TCP retries until ``connect_deadline``) and starts the
+    thread; leaving stops it and closes the transport. ``on_tick`` runs on the I/O thread
+    every ``tick_s`` wall seconds and must not block.
+    """
+
+    def __init__(self, spec: LinkSpec, name: str, connect_deadline: float,
+                 on_tick: Callable[[], None] | None = None, tick_s: float = 0.05) -> None:
+        self.spec, self.name = spec, name
+        self._deadline = connect_deadline
+        self._on_tick = on_tick
+        self._tick_s = tick_s
+        self.cond = threading.Condition()
+        self.view = VehicleView()
+        self._tx = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._transport: _Transport | None = None
+        self._t0 = time.monotonic()
+        self._seq: dict[tuple[int, int], int] = {}
+        self.mav = mavlink2.MAVLink(self, spec.source_system, spec.source_component)
+        self.mav.robust_parsing = True
+        if spec.signing_key is not None:
+            sig = self.mav.signing
+            sig.secret_key = spec.signing_key
+            sig.sign_outgoing = True
+            sig.link_id = 0
+            sig.timestamp = int((time.time() - _SIGNING_EPOCH_S) * 1e5)
+        self.tick_errors = 0
+
+    # -- lifetime --------------------------------------------------------------------
+
+    def __enter__(self) -> MavLink:
+        self._transport = _open_transport(self.spec, self._deadline)
+        self._thread = threading.Thread(target=self._run, name=f"mavlink-{self.name}", daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5.0)
+        if self._transport is not None:
+            self._transport.close()
+            self._transport = None
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    # -- sending (any thread) -----------------------------------------------------------
+
+    def write(self, data: bytes) -> None:
+        """pymavlink's codec calls this with one encoded frame (under :attr:`_tx`)."""
+        if self._transport is not None:
+            self._transport.write(bytes(data))
+
+    def _send(self, msg: Any) -> None:
+        with self._tx:
+            self.mav.send(msg)
+
+    def boot_ms(self) -> int:
+        return int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
+
+    def send_heartbeat(self) -> None:
+        self._send(self.mav.heartbeat_encode(MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID,
+                                             0, 0, MAV_STATE_ACTIVE))
+
+    def command_long(self, command: int, params: tuple[float, ...], confirmation: int = 0) -> int:
+        """Send COMMAND_LONG to the vehicle; returns the ack serial to wait beyond."""
+        p = (*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)[:7]
+        with self.cond:
+            serial = self.view.ack_serial
+            target = (self.view.sysid, self.view.compid)
+        self._send(self.mav.command_long_encode(target[0], target[1], command, confirmation, *p))
+        return serial
+
+    def set_position_target(self, type_mask: int, position: tuple[float, float, float],
+                            velocity: tuple[float, float, float],
+                            acceleration: tuple[float, float, float]) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED, yaw and yaw rate ignored
+        (both masks the bridge uses, 0x0DC7 and 0x0C3F, set bits 10 and 11)."""
+        with self.cond:
+            target = (self.view.sysid, self.view.compid)
+        self._send(self.mav.set_position_target_local_ned_encode(
+            self.boot_ms(), target[0], target[1], MAV_FRAME_LOCAL_NED, type_mask,
+            *position, *velocity, *acceleration, 0.0, 0.0))
+
+    def param_request_read(self, name: str) -> None:
+        with self.cond:
+            target = (self.view.sysid, self.view.compid)
+        self._send(self.mav.param_request_read_encode(target[0], target[1], name.encode(), -1))
+
+    # -- waiting (any thread but the I/O thread) ---------------------------------------
+
+    def wait(self, predicate: Callable[[VehicleView], bool], timeout_s: float) -> bool:
+        with self.cond:
+            return self.cond.wait_for(lambda: predicate(self.view), timeout=max(0.0, timeout_s))
+
+    # -- the I/O thread ---------------------------------------------------------------
+
+    def _run(self) -> None:
+        assert self._transport is not None
+        next_hb = time.monotonic()
+        next_tick = time.monotonic()
+        down_since: float | None = None
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if now >= next_hb:
+                self.send_heartbeat()
+                next_hb = max(next_hb + 1.0, now + 0.5)
+            if now >= next_tick:
+                next_tick = max(next_tick + self._tick_s, now + self._tick_s / 2)
+                if self._on_tick is not None:
+                    try:
+                        self._on_tick()
+                    except Exception:  # a bug in the hook must not stop the link: count, log
+                        self.tick_errors += 1
+                        _log.exception("%s: tick hook failed", self.name)
+            if down_since is not None:
+                if self._transport.reconnect():
+                    down_since = None
+                    with self.cond:
+                        self.view.link_up = True
+                        self.cond.notify_all()
+                else:
+                    self._stop.wait(0.2)
+                continue
+            timeout = max(0.0, min(next_hb, next_tick) - time.monotonic())
+            try:
+                ready, _, _ = select.select([self._transport.fileno()], [], [], min(timeout, 0.1))
+            except (OSError, ValueError):
+                if self._stop.is_set():
+                    return
+                raise
+            if not ready:
+                continue
+            try:
+                data = self._transport.read()
+            except _LinkDown as exc:
+                _log.warning("%s: link down: %s", self.name, exc)
+                down_since = time.monotonic()
+                with self.cond:
+                    self.view.link_up = False
+                    self.cond.notify_all()
+                continue
+            if data:
+                self._receive(data)
+
+    def _receive(self, data: bytes) -> None:
+        try:
+            msgs = self.mav.parse_buffer(data) or []
+        except (mavlink2.MAVError, ValueError, IndexError, TypeError):
+            self.mav.buf = bytearray()
+            self.mav.buf_index = 0
+            with self.cond:
+                self.view.bad_frames += 1
+            return
+        now = time.monotonic()
+        with self.cond:
+            for msg in msgs:
+                self._decode(msg, now)
+            self.cond.notify_all()
+
+    def _decode(self, msg: Any, now: float) -> None:
+        """Translate one message into the view (under :attr:`cond`)."""
+        v = self.view
+        kind = msg.get_type()
+        if kind == "BAD_DATA" or kind.startswith("UNKNOWN"):
+            v.bad_frames += 1
+            return
+        src, comp = msg.get_srcSystem(), msg.get_srcComponent()
+        if kind == "HEARTBEAT":
+            is_vehicle = (msg.autopilot != MAV_AUTOPILOT_INVALID and msg.type not in _NOT_VEHICLES)
+            if not is_vehicle:
+                return
+            if v.sysid == 0 and (self.spec.sysid is None or src == self.spec.sysid):
+                v.sysid, v.compid = src, comp
+            elif src != v.sysid:
+                v.other_sysids.add(src)
+        if src != v.sysid or v.sysid == 0:
+            return
+        key = (src, comp)
+        seq = msg.get_seq()
+        last = self._seq.get(key)
+        if last is not None:
+            v.lost += (seq - last - 1) % 256
+        self._seq[key] = seq
+        v.received += 1
+        v.last_rx_wall = now
+        if comp != v.compid and kind != "STATUSTEXT":
+            return
+        if kind == "HEARTBEAT":
+            v.heartbeat = Heartbeat(msg.type, msg.autopilot, msg.base_mode, msg.custom_mode,
+                                    msg.system_status)
+            v.heartbeats += 1
+            v.heartbeat_wall = now
+        elif kind == "LOCAL_POSITION_NED":
+            vals = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
+            if not all(math.isfinite(f) for f in vals):
+                v.bad_frames += 1
+                return
+            v.position_ned_m = (msg.x, msg.y, msg.z)
+            v.velocity_ned_m_s = (msg.vx, msg.vy, msg.vz)
+            v.local_boot_ms = msg.time_boot_ms
+            v.local_wall = now
+            v.locals += 1
+            if v.first_local is None:
+                v.first_local = (now, msg.time_boot_ms)
+        elif kind == "GLOBAL_POSITION_INT":
+            if (msg.lat or msg.lon) and v.position_ned_m is not None:
+                v.global_deg = (msg.lat * 1e-7, msg.lon * 1e-7)
+                v.global_local = (v.position_ned_m[0], v.position_ned_m[1])
+            v.relative_alt_m = msg.relative_alt / 1000.0
+        elif kind == "ATTITUDE":
+            v.attitude_rad = (msg.roll, msg.pitch, msg.yaw)
+        elif kind == "SYS_STATUS":
+            v.battery_v = msg.voltage_battery / 1000.0 if msg.voltage_battery != 0xFFFF else -1.0
+            v.battery_pct = msg.battery_remaining if 0 <= msg.battery_remaining <= 100 else -1
+        elif kind == "EKF_STATUS_REPORT":
+            v.ekf_flags = msg.flags
+        elif kind == "EXTENDED_SYS_STATE":
+            v.landed_state = msg.landed_state
+        elif kind == "COMMAND_ACK":
+            v.ack_serial += 1
+            v.acks[msg.command] = (msg.result, v.ack_serial)
+        elif kind == "AUTOPILOT_VERSION":
+            v.versions += 1
+            uid2 = bytes(getattr(msg, "uid2", b"") or b"")
+            if msg.uid:
+                v.uids.add(f"{msg.uid:016x}")
+            elif any(uid2):
+                v.uids.add(uid2.hex())
+        elif kind == "PARAM_VALUE":
+            name = msg.param_id.decode("ascii", "replace") if isinstance(msg.param_id, bytes) \
+                else str(msg.param_id)
+            v.params[name.rstrip("\0")] = (float(msg.param_value), int(msg.param_type))
+        elif kind == "STATUSTEXT":
+            text = msg.text.decode("ascii", "replace") if isinstance(msg.text, bytes) else str(msg.text)
+            v.texts.append((int(msg.severity), text.rstrip("\0")))

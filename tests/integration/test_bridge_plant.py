@@ -1,0 +1,306 @@
+"""The MAVLink plant against corral vehicle-sim over real TCP on 127.0.0.1.
+
+Each test flies one simulated vehicle (ArduCopter or PX4 personality) at 10x speed
+through a :class:`~tests.integration.bridgetools.Tap` that records what the bridge sent.
+Waits are on the tap, the plant's emitted records or the simulator's snapshot, each
+bounded in wall time.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from agent.errors import PlantError
+from agent.scenario import Scenario
+from bridge.mavlink import Lifecycle, MavlinkPlant
+from sim_plant.vehicle_sim import VehicleSim
+from tests.integration.bridgetools import (
+    BRAKE,
+    GUIDED,
+    LAND,
+    PX4_HOLD,
+    PX4_OFFBOARD,
+    SPEED,
+    STABILIZE,
+    WAIT_S,
+    Records,
+    Tap,
+    fly,
+    follower,
+    plant,
+    quad,
+    vehicle,
+)
+
+CMD_DO_SET_MODE, CMD_ARM, CMD_TAKEOFF = 176, 400, 22
+
+
+@dataclass
+class Rig:
+    sc: Scenario
+    sim: VehicleSim
+    tap: Tap
+    plant: MavlinkPlant
+    records: Records
+
+
+@contextmanager
+def rig(personality: str = "arducopter", overrides: list[str] | None = None,
+        fid: str = "F1") -> Iterator[Rig]:
+    """A vehicle, a tap, and a connected (READY) plant for follower ``fid``."""
+    sc = quad(overrides)
+    spec = follower(sc, fid)
+    records = Records()
+    with vehicle(spec, personality) as sim, Tap(sim.tcp_port) as tap, \
+            plant(sc, spec, tap.port, records) as p:
+        yield Rig(sc, sim, tap, p, records)
+
+
+@contextmanager
+def engaged(personality: str = "arducopter", overrides: list[str] | None = None) -> Iterator[Rig]:
+    with rig(personality, overrides) as r:
+        r.plant.prepare()
+        r.plant.engage()
+        yield r
+
+
+def test_arducopter_lifecycle_guided_arm_takeoff_fly_land() -> None:
+    with rig() as r:
+        assert r.plant.lifecycle is Lifecycle.READY
+        r.plant.prepare()
+        snap = r.sim.snapshot()
+        assert snap.mode_name == "GUIDED" and snap.armed and -snap.position_ned_m[2] > 2.6
+        modes = [s.fields["param2"] for s in r.tap.commands(CMD_DO_SET_MODE)]
+        assert modes and all(m == GUIDED for m in modes)
+        arm = r.tap.commands(CMD_ARM)[-1]
+        takeoff = r.tap.commands(CMD_TAKEOFF)[-1]
+        assert takeoff.fields["param7"] == 3.0 and arm.wall < takeoff.wall
+        r.plant.engage()
+        x0 = r.plant.state()
+        x = fly(r.plant, (1.0, -0.5), 30, r.sc.dt_s)  # 3 s at 1 m/s north, 0.5 m/s west
+        assert x[2] == pytest.approx(1.0, abs=0.05) and x[3] == pytest.approx(-0.5, abs=0.05)
+        assert x[0] - x0[0] == pytest.approx(2.7, abs=0.4)
+        sp = r.tap.setpoints()[-1].fields
+        assert sp["type_mask"] == 0x0DC7 and sp["coordinate_frame"] == 1
+        assert sp["vx"] == pytest.approx(1.0) and abs(sp["vz"]) < 0.5  # altitude held
+        r.plant.finish()
+        assert r.plant.lifecycle is Lifecycle.DONE
+        snap = r.sim.snapshot()
+        assert not snap.armed and snap.landed
+    assert r.records.states() == ["ready", "armed", "airborne", "engaged", "landing", "done"]
+    assert r.records.of("vehicle"), "vehicle telemetry published"
+
+
+def test_px4_streams_setpoints_then_offboard_then_arms() -> None:
+    with rig("px4") as r:
+        r.plant.prepare()
+        offboard = [s for s in r.tap.commands(CMD_DO_SET_MODE)
+                    if (int(s.fields["param2"]) << 16) == PX4_OFFBOARD]
+        assert offboard, "OFFBOARD asked for with param2 = main mode 6"
+        first_mode = offboard[0].wall
+        before = [s for s in r.tap.setpoints() if s.wall < first_mode]
+        assert len(before) >= 5  # >= 2 Hz for a second of vehicle time, before the switch
+        assert all(s.fields["type_mask"] == 0x0DC7 for s in before)
+        assert r.tap.commands(CMD_ARM)[0].wall > first_mode
+        assert not r.tap.commands(CMD_TAKEOFF)  # PX4 climbs on setpoints in OFFBOARD
+        snap = r.sim.snapshot()
+        assert snap.custom_mode == PX4_OFFBOARD and snap.armed and -snap.position_ned_m[2] > 2.6
+        r.plant.engage()
+        fly(r.plant, (0.0, 1.0), 20, r.sc.dt_s)
+        assert r.sim.snapshot().custom_mode == PX4_OFFBOARD  # the stream kept it there
+        r.plant.finish()
+        assert not r.sim.snapshot().armed
+    warnings = [e.detail for e in r.records.of("event") if e.event == "warning"]
+    assert any("COM_OBL_RC_ACT is 0 (Position)" in w for w in warnings)
+
+
+def test_guided_is_confirmed_from_heartbeat_not_ack() -> None:
+    """ArduCopter SITL was seen to ACK GUIDED and stay in STABILIZE: here the first
+    DO_SET_MODE is swallowed and ACCEPTED is forged; the bridge sees STABILIZE in the
+    HEARTBEAT and asks again."""
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+    with rig() as r:
+        r.tap.swallow = lambda m: m.get_type() == "COMMAND_LONG" and m.command == CMD_DO_SET_MODE
+        r.tap.on_swallow = lambda m: [mavlink2.MAVLink_command_ack_message(CMD_DO_SET_MODE, 0)]
+        r.plant.prepare()
+        sets = r.tap.commands(CMD_DO_SET_MODE)
+        assert sets[0].fields["swallowed"] and not sets[1].fields["swallowed"]
+        assert r.sim.snapshot().mode_name == "GUIDED"
+        assert r.tap.commands(CMD_ARM)[0].wall > sets[1].wall
+
+
+def test_nan_output_holds_and_is_never_sent() -> None:
+    with engaged() as r:
+        fly(r.plant, (0.5, 0.0), 5, r.sc.dt_s)
+        t = time.monotonic()
+        r.plant.apply(np.array([math.nan, 0.0]))
+        assert r.plant.lifecycle is Lifecycle.HOLDING
+        snap = r.sim.wait_for(lambda s: s.custom_mode == BRAKE, WAIT_S)
+        r.plant.apply(np.array([1.0, 1.0]))  # held: not sent either
+        assert all(all(math.isfinite(s.fields[k]) for k in ("vx", "vy", "vz"))
+                   and abs(s.fields["vx"]) < 0.6 for s in r.tap.setpoints(t))
+        assert snap.counts.invalid_setpoint == 0
+    failsafes = [e.detail for e in r.records.of("event") if e.event == "failsafe"]
+    assert any("not finite" in f for f in failsafes)
+
+
+def test_out_of_range_output_holds() -> None:
+    with engaged() as r:
+        r.plant.apply(np.array([1e4, 0.0]))  # reject_factor 20 x 3 m/s = 60 m/s
+        assert r.plant.lifecycle is Lifecycle.HOLDING
+        r.sim.wait_for(lambda s: s.custom_mode == BRAKE, WAIT_S)
+        assert all(abs(s.fields["vx"]) < 1.0 for s in r.tap.setpoints())
+
+
+def test_saturation_per_axis() -> None:
+    with engaged() as r:
+        fly(r.plant, (10.0, -0.2), 3, r.sc.dt_s)
+        sp = r.tap.setpoints()[-1].fields
+        assert sp["vx"] == pytest.approx(3.0) and sp["vy"] == pytest.approx(-0.2)
+
+
+def test_geofence_stops_the_vehicle_at_the_fence() -> None:
+    """F1 starts at 8 m south, 8 m west; a fence 4 m north of it (margin 1 m): flying
+    north at 3 m/s, it stops short of the fence, and the event is published."""
+    fence = ["vehicle.geofence.north_m=[-30.0, -4.0]"]
+    with engaged(overrides=fence) as r:
+        x = fly(r.plant, (3.0, 0.0), 60, r.sc.dt_s)
+        assert -4.0 - 1.0 - 0.3 < x[0] < -4.0  # stopped at fence minus margin, not beyond
+        assert abs(x[2]) < 0.1
+    details = [e.detail for e in r.records.of("event") if e.event == "fence"]
+    assert details and "north max" in details[0]
+
+
+def test_telemetry_silence_stops_commanding_and_raises() -> None:
+    with engaged() as r:
+        fly(r.plant, (0.5, 0.0), 5, r.sc.dt_s)
+        muted = time.monotonic()
+        r.tap.mute.set()
+        with pytest.raises(PlantError, match="telemetry silent"):
+            fly(r.plant, (0.5, 0.0), 200, r.sc.dt_s)
+        raised = time.monotonic()
+        limit = max(r.sc.followers[0].vehicle.telemetry_timeout_s / SPEED, 1.0)  # type: ignore[union-attr]
+        assert raised - muted < limit + 0.3
+        assert [e for e in r.records.of("event") if e.event == "failsafe"]
+        assert not r.tap.setpoints(muted + limit + 0.05)  # nothing commanded after
+    # leaving the context sent the exit action (LAND) blind, once
+    assert r.tap.commands(CMD_DO_SET_MODE)[-1].fields["param2"] == LAND
+
+
+def test_leaving_by_exception_leaves_it_landing() -> None:
+    seen: list[Rig] = []
+    with pytest.raises(RuntimeError, match="controller bug"), engaged() as r:
+        seen.append(r)
+        fly(r.plant, (2.0, 0.0), 10, r.sc.dt_s)
+        raise RuntimeError("controller bug")
+    (r,) = seen
+    assert r.records.states()[-2:] == ["landing", "done"]
+    snap = r.sim.wait_for(lambda s: s.custom_mode == LAND, WAIT_S)
+    assert snap.mode_name == "LAND"  # not GUIDED flying its last 2 m/s
+
+
+def test_exit_action_hold_leaves_it_braking() -> None:
+    with engaged(overrides=["vehicle.exit_action=\"hold\""]) as r:
+        fly(r.plant, (1.0, 0.0), 5, r.sc.dt_s)
+    assert r.records.states()[-2:] == ["holding", "done"]
+    r.sim.wait_for(lambda s: s.custom_mode == BRAKE, WAIT_S)
+
+
+def test_px4_hold_is_auto_loiter() -> None:
+    with engaged("px4") as r:
+        r.plant.hold("test")
+        r.sim.wait_for(lambda s: s.custom_mode == PX4_HOLD, WAIT_S)
+        assert r.records.wait(lambda rec: not r.plant._stream, 5.0)  # streaming stopped
+
+
+def test_stalled_controller_is_held_by_the_watchdog() -> None:
+    with engaged() as r:
+        fly(r.plant, (1.0, 0.0), 3, r.sc.dt_s)
+        assert r.records.wait(lambda rec: "holding" in rec.states(), WAIT_S)
+        r.sim.wait_for(lambda s: s.custom_mode == BRAKE, WAIT_S)
+    assert any("no controller output" in e.detail for e in r.records.of("event"))
+
+
+def test_sysid_shared_with_another_follower_is_refused() -> None:
+    """F2 is pointed at F1's vehicle (same sysid): F2 refuses before commanding it."""
+    sc = quad()
+    f1, f2 = follower(sc, "F1"), follower(sc, "F2")
+    rec1, rec2 = Records(), Records()
+    with vehicle(f1) as sim, Tap(sim.tcp_port) as tap2:
+        with plant(sc, f1, sim.tcp_port, rec1) as p1:
+            assert rec1.wait(lambda r: bool(r.of("vehicle")))
+
+            def peers() -> dict[str, object]:
+                return {"F1": rec1.of("vehicle")[-1]}
+
+            with plant(sc, f2, tap2.port, rec2, peers=peers) as p2:  # type: ignore[arg-type]
+                with pytest.raises(PlantError, match="sysid 1 is also F1's vehicle"):
+                    p2.prepare()
+                assert p2.lifecycle is Lifecycle.DONE
+            assert not tap2.commands(CMD_ARM) and not tap2.commands(CMD_DO_SET_MODE)
+            assert not tap2.setpoints()
+            assert p1.lifecycle is Lifecycle.READY
+        assert not sim.snapshot().armed
+
+
+def test_wrong_sysid_is_not_flown() -> None:
+    sc = quad(["vehicle.connect_timeout_s=2.0"])
+    spec = follower(sc)
+    with vehicle(spec) as sim:
+        p = plant(sc, spec, sim.tcp_port, Records(), sysid=7)
+        t = time.monotonic()
+        with pytest.raises(PlantError, match=r"no vehicle HEARTBEAT .* sysid 7 \(heard sysid \[1\]\)"), p:
+            pass
+        assert time.monotonic() - t < 4.0  # 2 s (the floor of a wall-time limit)
+        assert sim.snapshot().custom_mode == STABILIZE
+
+
+def test_engage_before_takeoff_is_a_lifecycle_error() -> None:
+    from bridge.mavlink import LifecycleError
+
+    with rig() as r, pytest.raises(LifecycleError, match="expected lifecycle airborne, found ready"):
+        r.plant.engage()
+
+
+def test_a_vehicle_on_another_clock_than_speed_is_refused() -> None:
+    """A simulator at 10x flown as if real (speed 1): refused before arming."""
+    sc = quad()
+    spec = follower(sc)
+    records = Records()
+    with vehicle(spec) as sim, plant(sc, spec, sim.tcp_port, records, speed=1.0) as p:
+        with pytest.raises(PlantError, match="clock runs at 10x wall time but the run's speed is 1"):
+            p.prepare()
+        assert not sim.snapshot().armed
+
+
+def test_a_pilot_taking_over_is_left_in_command() -> None:
+    """Someone else switches the vehicle to LOITER: the bridge stops commanding it, and
+    does not land it at the end of the run either."""
+    import socket
+
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+    with engaged() as r:
+        fly(r.plant, (1.0, 0.0), 5, r.sc.dt_s)
+        gcs = socket.create_connection(("127.0.0.1", r.sim.tcp_port))
+        try:
+            mav = mavlink2.MAVLink(None, 250, 190)
+            gcs.sendall(mav.set_mode_encode(1, 1, 5).pack(mav))  # LOITER
+            assert r.records.wait(lambda rec: "holding" in rec.states(), WAIT_S)
+            taken = time.monotonic()
+            fly(r.plant, (1.0, 0.0), 5, r.sc.dt_s)  # the loop goes on; nothing is sent
+            r.plant.finish()
+        finally:
+            gcs.close()
+        assert not r.tap.setpoints(taken + 0.05)
+        assert all(c.fields["param2"] != LAND for c in r.tap.commands(CMD_DO_SET_MODE))
+        assert r.sim.snapshot().mode_name == "LOITER"
+    assert any("mode taken: LOITER" in (rec.reason or "") for rec in r.records.of("lifecycle"))
