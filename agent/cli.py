@@ -293,6 +293,7 @@ def cmd_swarm(args: argparse.Namespace) -> int:
     if args.duration is not None:
         overrides.append(f"duration_s={args.duration}")
     res = run_swarm(sc, args.scenario, overrides, out, clock, args.speed, plants,
+                    foxglove_port=args.foxglove,
                     progress=sys.stderr.isatty() and not args.quiet)
     summary = write_summary(res.session, out / "summary.json")
     if args.report:
@@ -382,6 +383,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--clock", choices=("lockstep", "realtime"),
                    help="default: realtime if a follower flies a vehicle, else lockstep")
     p.add_argument("--speed", type=float, metavar="X", help="see corral agent --speed")
+    p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="serve the swarm live to the Foxglove app on ws://127.0.0.1:PORT "
+                        "(default 8765; 0: any free port)")
     p.add_argument("--quiet", action="store_true", help="print nothing on success")
     p.set_defaults(func=cmd_swarm)
 
@@ -395,6 +399,13 @@ def _parser() -> argparse.ArgumentParser:
 
     add_zenoh_arguments(p)
     p.set_defaults(func=cmd_fleet)
+
+    from agent.router import add_parsers as router_parsers
+
+    router_parsers(sub)  # corral router, corral certs
+    from bridge.cli_sessions import add_parsers as session_parsers
+
+    session_parsers(sub)  # corral replay, recover, import-tlog, foxglove
 
     sub.add_parser("vehicle-sim", help="a SITL-style MAVLink multirotor simulator",
                    add_help=False)

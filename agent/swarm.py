@@ -13,6 +13,7 @@ no child is left running on any path out of :func:`run_swarm`.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -180,9 +181,11 @@ class SwarmProcesses:
 
 def run_swarm(sc: Scenario, scenario_path: str, overrides: Sequence[str], out: Path,
               clock: str = "lockstep", speed: float | None = None,
-              plants: dict[str, str] | None = None, progress: bool = False) -> SwarmResult:
+              plants: dict[str, str] | None = None, progress: bool = False,
+              foxglove_port: int | None = None) -> SwarmResult:
     """Run the swarm to the end; raises CorralError (after stopping every child) if a
-    child fails. The session is at ``out/session.mcap``."""
+    child fails. The session is at ``out/session.mcap``. ``foxglove_port``: also serve
+    the swarm live over Foxglove's WebSocket protocol on 127.0.0.1 (0: any free port)."""
     result = SwarmResult(out / "session.mcap")
     lock = threading.Lock()
     followers = set(sc.follower_ids)
@@ -222,8 +225,15 @@ def run_swarm(sc: Scenario, scenario_path: str, overrides: Sequence[str], out: P
             else:
                 sw.hub.subscribe(f"corral/{sc.swarm}/beacon/*", on_realtime)
                 sw.hub.subscribe(key(sc.swarm, "telemetry", sc.follower_ids[0]), on_realtime)
-            sw.start()
-            sw.supervise()
+            with contextlib.ExitStack() as live:
+                if foxglove_port is not None:
+                    from bridge.foxglove import serve_live  # bridge: only when asked for
+
+                    view = live.enter_context(serve_live(sw.hub, sc.swarm, foxglove_port,
+                                                         position=sc.position))
+                    print(f"foxglove: live view on ws://127.0.0.1:{view.port}", flush=True)
+                sw.start()
+                sw.supervise()
             result.exit_codes = {n: c for n, c in sw.exit_codes().items() if c is not None}
     finally:
         bar.close()
