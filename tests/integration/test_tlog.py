@@ -71,6 +71,7 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> Path:
                 _command(conn, 22, 0, 0, 0, 0, 0, 0, 5.0)
                 deadline = time.monotonic() + WAIT_S
                 flown = False
+                after = 0  # LOCAL_POSITION_NED messages logged past 6 m (1 s simulated)
                 while time.monotonic() < deadline:
                     msg = conn.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=1.0)
                     if msg is None:
@@ -81,7 +82,9 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> Path:
                             0, 1, 1, MAV_FRAME_LOCAL_NED, VEL_ONLY, 0, 0, 0, 3.0, 0, 0,
                             0, 0, 0, 0, 0)
                     if flown and msg.x >= 6.0:
-                        break
+                        after += 1
+                        if after > 10:  # every stream's newest sample is past 4 m too
+                            break
                 else:
                     raise TimeoutError("the vehicle never flew 6 m north at 5 m")
             finally:
