@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import contextlib
 import errno
-import hashlib
 import logging
 import math
 import select
@@ -79,19 +78,15 @@ class LinkSpec:
 
 
 def _read_key(uri: str, path: str) -> bytes:
+    """The key file format is the simulator's (32 raw bytes, 64 hex digits, or a
+    passphrase hashed with SHA-256 as MAVProxy does): one reader for both ends."""
+    from sim_plant._errors import SimPlantError
+    from sim_plant.vehicle_sim import read_signing_key
+
     try:
-        raw = Path(path).read_bytes()
-    except OSError as exc:
-        raise PlantError(f"plant {uri!r}: signing key {path}: {exc.strerror or exc}") from None
-    if len(raw) == 32:
-        return raw
-    text = raw.decode("utf-8", "replace").strip()
-    if not text:
-        raise PlantError(f"plant {uri!r}: signing key {path} is empty")
-    if len(text) == 64:
-        with contextlib.suppress(ValueError):
-            return bytes.fromhex(text)
-    return hashlib.sha256(text.encode("utf-8")).digest()
+        return read_signing_key(Path(path))
+    except SimPlantError as exc:
+        raise PlantError(f"plant {uri!r}: {exc}") from None
 
 
 def parse_uri(uri: str) -> LinkSpec:
