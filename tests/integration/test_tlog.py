@@ -89,6 +89,8 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> Path:
                     raise TimeoutError("the vehicle never flew 6 m north at 5 m")
             finally:
                 conn.close()
+                if conn.logfile is not None:  # mavutil's close() leaves the log open and
+                    conn.logfile.close()  # its tail in a buffer: flush it to the file
     finally:
         mavutil.mavlink, mavutil.current_dialect = saved
     return tlog
