@@ -148,6 +148,10 @@ class Inbox:
         with self.cond:
             if joined:
                 self.alive.add(agent_id)
+                if agent_id in self.gone and agent_id in self.acks:
+                    # back after leaving: a new process, whose word so far is as good as
+                    # hello (its predecessor's last ack no longer speaks for it)
+                    self.acks[agent_id] = Ack(agent_id, 0, 0, "hello")
                 self.gone.discard(agent_id)
             else:
                 self.alive.discard(agent_id)

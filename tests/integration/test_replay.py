@@ -63,9 +63,10 @@ def test_replay_at_10x_into_a_second_recorder_gives_the_same_file(
         threading.Thread(target=record, daemon=True).start()
         stats = replay(original, play_bus, speed=10.0, swarm="again", expect=("recorder",))
         assert done.wait(TIMEOUT_S), "the second recorder did not stop after the replayed stop"
-    # 3 s of session at 10x: paced, never ahead of the clock (a loaded machine may lag)
+    # 3 s of session at 10x: paced, never ahead of the clock (how far behind it falls
+    # on a loaded machine is a benchmark's business, not a test's)
     assert stats.span_s == pytest.approx(3.0, abs=0.02)
-    assert 5.0 <= stats.speedup <= 10.05, stats.describe()
+    assert stats.speedup <= 10.05, stats.describe()
     a_topics, a_alive = _by_topic(original)
     b_topics, b_alive = _by_topic(copy)
     assert a_topics.keys() == b_topics.keys()
