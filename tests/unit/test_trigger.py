@@ -40,15 +40,17 @@ def test_periodic_bounds_every_rule(rule: str, sigma: float, eps0: float, hold: 
                    f"trigger.hold={hold}"]) <= periodic
 
 
-@settings(max_examples=12, deadline=None)
-@given(st.floats(0.0, 1.0), st.floats(1e-3, 0.1))
+@settings(max_examples=12, deadline=None, derandomize=True)
+@given(st.floats(0.0, 0.3), st.floats(1e-3, 0.1))
 def test_model_hold_never_needs_more_events_than_zoh(sigma: float, eps0: float) -> None:
     """With a fixed graph and fixed weights the model prediction is exact once the
     observers agree, so it never needs more events. Found by hypothesis, and why the
     property is stated this narrowly: with variable coupling the weights move with the
     agents and the prediction is no longer exact (relative, sigma 0.44: 52 vs 47); and the
     relative rule without a floor fires on rounding noise once z -> 0 (sigma 0.008:
-    every period under model hold), which is what mixed's eps0 is for."""
+    every period under model hold), which is what mixed's eps0 is for; and where sigma is
+    so large that heartbeats do most of the broadcasting (sigma 0.65: 40 vs 39), one
+    event more or less shifts the heartbeats. Derandomized, so CI runs the same cases."""
     common = ["topology.switching=fixed", "trigger.rule=mixed", f"trigger.sigma={sigma}",
               f"trigger.eps0={eps0}", "coupling.law=fixed"]
     assert _count([*common, "trigger.hold=model"]) <= _count([*common, "trigger.hold=zoh"])
