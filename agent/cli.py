@@ -13,20 +13,41 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from agent.errors import CorralError
 from agent.scenario import Scenario, load_scenario
 
+if TYPE_CHECKING:
+    from agent.graph import GraphReport
+    from agent.synthesis import Gains
+
 __all__ = ["main"]
 
 
-def _load(args: argparse.Namespace) -> Scenario:
+def _overrides(args: argparse.Namespace) -> list[str]:
+    """``--set`` items, with ``--duration`` as one more (what children are given too)."""
     overrides = list(args.set or [])
     if getattr(args, "duration", None) is not None:
         overrides.append(f"duration_s={args.duration}")
-    return load_scenario(args.scenario, overrides)
+    return overrides
+
+
+def _load(args: argparse.Namespace) -> Scenario:
+    return load_scenario(args.scenario, _overrides(args))
+
+
+def _preflight(sc: Scenario) -> tuple[dict[str, Gains], dict[str, GraphReport]]:
+    """Synthesis and every graph check, before anything runs (bad input: CorralError)."""
+    from agent.graph import check_scenario_graphs
+    from agent.observer import discretise_observer
+    from agent.synthesis import synthesise
+
+    gains = synthesise(sc)
+    obs = discretise_observer(sc.S, sc.dt_s)
+    return gains, check_scenario_graphs(sc, obs.Phi, obs.Gamma0)
 
 
 def _err_text(summary: dict[str, object]) -> str:
@@ -45,14 +66,8 @@ def _fmt(a: np.ndarray) -> str:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    from agent.graph import check_scenario_graphs
-    from agent.observer import discretise_observer
-    from agent.synthesis import synthesise
-
     sc = _load(args)
-    gains = synthesise(sc)
-    obs = discretise_observer(sc.S, sc.dt_s)
-    reports = check_scenario_graphs(sc, obs.Phi, obs.Gamma0)
+    gains, reports = _preflight(sc)
     print(f"scenario {sc.name!r} ({sc.source}): {len(sc.followers)} followers, "
           f"{len(sc.leaders)} leaders, n = {sc.n}, dt_s = {sc.dt_s:g}, "
           f"duration_s = {sc.duration_s:g}")
@@ -95,16 +110,11 @@ def _progress(total: int, enabled: bool) -> tuple[Callable[[int], None] | None, 
 
 def cmd_sim(args: argparse.Namespace) -> int:
     from agent.engine import Engine
-    from agent.graph import check_scenario_graphs
-    from agent.observer import discretise_observer
-    from agent.synthesis import synthesise
     from bridge.session import SessionMeta, SessionWriter
     from bridge.summary import write_summary
 
     sc = _load(args)
-    gains = synthesise(sc)
-    obs = discretise_observer(sc.S, sc.dt_s)
-    check_scenario_graphs(sc, obs.Phi, obs.Gamma0)
+    gains, _reports = _preflight(sc)
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -276,23 +286,15 @@ def cmd_fleet(args: argparse.Namespace) -> int:
 
 
 def cmd_swarm(args: argparse.Namespace) -> int:
-    from agent.graph import check_scenario_graphs
-    from agent.observer import discretise_observer
     from agent.swarm import run_swarm
-    from agent.synthesis import synthesise
     from bridge.summary import write_summary
 
     sc = _load(args)
-    synthesise(sc)
-    obs = discretise_observer(sc.S, sc.dt_s)
-    check_scenario_graphs(sc, obs.Phi, obs.Gamma0)
+    _preflight(sc)
     plants, clock = _swarm_plants(sc, args.plant or [], args.clock)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    overrides = list(args.set or [])
-    if args.duration is not None:
-        overrides.append(f"duration_s={args.duration}")
-    res = run_swarm(sc, args.scenario, overrides, out, clock, args.speed, plants,
+    res = run_swarm(sc, args.scenario, _overrides(args), out, clock, args.speed, plants,
                     foxglove_port=args.foxglove,
                     progress=sys.stderr.isatty() and not args.quiet)
     summary = write_summary(res.session, out / "summary.json")
