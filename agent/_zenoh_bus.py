@@ -131,8 +131,11 @@ class ZenohBus:
     callbacks keeps the interpreter from exiting, so a bus still open when the
     interpreter shuts down is closed then (with a warning) as a last resort.
 
-    Publications are express (not batched, for latency), reliable, and block rather
-    than drop while the link's queue is full: a lockstep run needs every beacon and ack.
+    Publications are reliable, and block rather than drop while the link's queue is
+    full: a lockstep run needs every beacon and ack. They are not ``express``: Zenoh
+    sends a lone message at once either way (same round trip, measured), and batches
+    what queues up while its transmit thread is busy -- an agent's telemetry, beacon and
+    ack of one period -- which costs about 1.3 us of CPU a message instead of 16.
     With records of a few hundred bytes the queue does not fill on loopback; where it
     does, ``publish`` waits, and Zenoh closes a link blocked for longer than
     ``transport/link/tx/queue/congestion_control/block/wait_before_close`` (5 s).
@@ -173,7 +176,7 @@ class ZenohBus:
                 publisher = self._zcall(
                     "declare a publisher on", key,
                     lambda: self._session.declare_publisher(
-                        key, express=True, congestion_control=zenoh.CongestionControl.BLOCK,
+                        key, express=False, congestion_control=zenoh.CongestionControl.BLOCK,
                         reliability=zenoh.Reliability.RELIABLE))
                 self._publishers[key] = publisher
         self._zcall("publish on", key, lambda: publisher.put(payload))

@@ -202,10 +202,11 @@ def cmd_clock(args: argparse.Namespace) -> int:
     sc = _load(args)
     with _bus(args) as bus:
         t0 = time.perf_counter()
-        ticks, rejected = run_clock(sc, bus, args.clock, tuple(args.expect or ()), args.speed)
+        ticks, rejected, run_s = run_clock(sc, bus, args.clock, tuple(args.expect or ()),
+                                           args.speed)
         wall = time.perf_counter() - t0
-    print(f"clock: {ticks} periods in {wall:.3f} s ({ticks / max(wall, 1e-9):.0f} ticks/s), "
-          f"{rejected} payloads rejected")
+    print(f"clock: {ticks} periods in {run_s:.3f} s ({ticks / max(run_s, 1e-9):.0f} ticks/s) "
+          f"after {wall - run_s:.3f} s waiting for hellos, {rejected} payloads rejected")
     return 0
 
 

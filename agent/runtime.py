@@ -104,6 +104,19 @@ class Inbox:
         self.last_heard: dict[str, float] = {}  # sender -> time.monotonic() of its last record
         self.rejected = 0
         self.last_rejection = ""
+        # what the owning loop waits for: a record wakes it only once that holds (a
+        # wake-up costs tens of microseconds of CPU; a period brings several records)
+        self._awaited: Callable[[], bool] | None = None
+
+    def _wake(self) -> None:
+        """Wake the owning loop if what it waits for now holds; ``cond`` held."""
+        awaited = self._awaited
+        try:
+            if awaited is not None and not awaited():
+                return
+        except Exception:  # the loop re-evaluates it and sees the error
+            pass
+        self.cond.notify_all()
 
     def _decode(self, k: str, payload: bytes) -> tuple[str | None, Record] | None:
         try:
@@ -141,7 +154,7 @@ class Inbox:
                 self.clock.append(rec)
             elif isinstance(rec, Ack) and sender is not None:
                 self.acks[sender] = rec
-            self.cond.notify_all()
+            self._wake()
 
     def on_alive(self, k: str, joined: bool) -> None:
         agent_id = k.rsplit("/", 1)[-1]
@@ -165,16 +178,22 @@ class Inbox:
             self.cond.notify_all()
 
     def wait(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
+        """Wait until ``predicate()`` (evaluated with ``cond`` held) or the timeout; only
+        the owning loop waits."""
         with self.cond:
-            return self.cond.wait_for(predicate, timeout=timeout_s)
+            self._awaited = predicate
+            try:
+                return self.cond.wait_for(predicate, timeout=timeout_s)
+            finally:
+                self._awaited = None
 
     def next_clock(self, timeout_s: float = WAIT_S, poll: Poll | None = None) -> ClockTick:
         """The next clock message; ``poll`` (if any) runs at least every 0.2 s meanwhile."""
         deadline = time.monotonic() + timeout_s
         while True:
-            with self.cond:
-                step = min(0.2, max(0.0, deadline - time.monotonic())) if poll else timeout_s
-                if self.cond.wait_for(lambda: bool(self.clock), timeout=step):
+            step = min(0.2, max(0.0, deadline - time.monotonic())) if poll else timeout_s
+            if self.wait(lambda: bool(self.clock), step):
+                with self.cond:
                     return self.clock.popleft()
             if time.monotonic() >= deadline:
                 raise RuntimeFault(f"no word from the clock for {timeout_s:g} s")
@@ -507,11 +526,11 @@ def run_leader(sc: Scenario, lid: str, bus: Bus, clock: str = "lockstep",
 
 def run_clock(sc: Scenario, bus: Bus, clock: str = "lockstep", expect: tuple[str, ...] = (),
               speed: float | None = None, on_tick: Callable[[ClockTick], None] | None = None,
-              hello_timeout_s: float = 120.0) -> tuple[int, int]:
+              hello_timeout_s: float = 120.0) -> tuple[int, int, float]:
     """Drive a swarm: wait for every agent (and ``expect``, e.g. the recorder) to say
     hello, then release periods (lockstep) or publish the start (realtime); return the
-    number of periods run and of payloads rejected. An agent whose liveliness goes is
-    no longer waited for."""
+    number of periods run, of payloads rejected, and the seconds from the first release
+    (or the start) to the stop. An agent whose liveliness goes is no longer waited for."""
     swarm = sc.swarm
     agents = set(sc.follower_ids) | set(sc.leader_ids)
     inbox = Inbox()
@@ -535,12 +554,13 @@ def run_clock(sc: Scenario, bus: Bus, clock: str = "lockstep", expect: tuple[str
             return agents - inbox.gone
 
     if clock == "realtime":
+        t0 = time.perf_counter()
         epoch = time.time_ns() + 500_000_000
         send(ClockTick(0, epoch, "start"))
         limit = sc.duration_s / (speed or 1.0) + DONE_WAIT_S
         inbox.wait(lambda: all(inbox.acks[a].phase == "done" for a in live()), limit)
         send(ClockTick(sc.ticks, time.time_ns(), "stop"))
-        return sc.ticks, inbox.rejected
+        return sc.ticks, inbox.rejected, time.perf_counter() - t0
     t0 = time.perf_counter()
     send(ClockTick(0, 0, "trigger"))
     for k in range(sc.ticks):
@@ -565,4 +585,4 @@ def run_clock(sc: Scenario, bus: Bus, clock: str = "lockstep", expect: tuple[str
         send(ClockTick(k, stamp_ns(k, sc.dt_s), "update", seqs))
     inbox.wait(lambda: all(inbox.acks[a].phase in ("done", "hello") for a in live()), WAIT_S)
     send(ClockTick(sc.ticks, stamp_ns(sc.ticks, sc.dt_s), "stop"))
-    return sc.ticks, inbox.rejected
+    return sc.ticks, inbox.rejected, time.perf_counter() - t0

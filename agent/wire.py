@@ -538,7 +538,7 @@ def decode(kind: str, payload: bytes, dims: Dims | None = None) -> Record:
     if len(payload) > MAX_PAYLOAD_BYTES:
         raise WireError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
     try:
-        obj = json.loads(payload.decode("utf-8"), parse_constant=_reject_constant)
+        obj = _JSON.decode(payload.decode("utf-8"))
     except (ValueError, UnicodeDecodeError, RecursionError) as exc:
         raise WireError(f"not valid JSON: {exc}") from None
     if not isinstance(obj, dict):
@@ -565,6 +565,10 @@ def decode_keyed(k: str, payload: bytes, dims: Dims | None = None) -> tuple[str,
 
 def _reject_constant(name: str) -> float:
     raise WireError(f"non-finite constant {name} in payload")
+
+
+#: one decoder for every payload (``json.loads`` with an argument builds one per call)
+_JSON: Final = json.JSONDecoder(parse_constant=_reject_constant)
 
 
 _VEC = {"type": "array", "items": {"type": "number"}}

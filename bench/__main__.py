@@ -84,40 +84,123 @@ def bench_paper_matrix(quick: bool) -> list[dict[str, Any]]:
     return rows
 
 
-def bench_lockstep(quick: bool) -> list[dict[str, Any]]:
+def _clock_run(out: Path) -> tuple[int, float]:
+    """Periods and seconds of the run proper, as the clock logged them (start-up and the
+    wait for hellos excluded)."""
+    line = next(ln for ln in (out / "logs" / "clock.log").read_text().splitlines()
+                if ln.startswith("clock:"))
+    words = line.split()
+    return int(words[1]), float(words[4])
+
+
+#: CPU seconds an agent process spends on start-up, synthesis and joining (median agent
+#: of a 20-period paper swarm); taken off each agent's CPU to get its CPU while running
+_startup_cpu_s: list[float] = []
+
+
+def _agent_startup_cpu() -> float:
+    if not _startup_cpu_s:
+        _startup_cpu_s.append(_swarm_run(PAPER, ["duration_s=0.2"])["agent_cpu_s_median"])
+    return _startup_cpu_s[0]
+
+
+def _swarm_run(path: Path, overrides: list[str], clock: str = "lockstep",
+               startup_cpu_s: float = 0.0) -> dict[str, Any]:
+    """One ``corral swarm`` run with its processes' CPU and memory (and, realtime, the
+    session's deadline misses)."""
     from agent.scenario import load_scenario
     from agent.swarm import run_swarm
+    from bench._procs import ProcSampler
+    from bridge.summary import summarize
+
+    sc = load_scenario(path, overrides)
+    with tempfile.TemporaryDirectory() as d:
+        out = Path(d) / "out"
+        with ProcSampler(str(out)) as procs:
+            t0 = time.perf_counter()
+            res = run_swarm(sc, str(path), overrides, out, clock=clock)
+            wall = time.perf_counter() - t0
+        ticks, run_s = _clock_run(out)
+        row: dict[str, Any] = {"ticks": ticks, "run_s": run_s, "wall_incl_startup_s": wall}
+        if clock == "lockstep":
+            row["ticks_per_s"] = ticks / run_s
+            row["x_realtime"] = row["ticks_per_s"] * sc.dt_s
+        else:
+            s = summarize(res.session)
+            periods = s["ticks"] * len(sc.followers)
+            misses = sum(s["deadline_misses"].values())
+            row |= {"follower_periods": periods, "deadline_misses": misses,
+                    "miss_rate": misses / max(1, periods),
+                    "containment_error_final": s["containment_error_final"]}
+        row |= procs.summary(run_s, startup_cpu_s)
+    return row
+
+
+def _spread(rows: list[dict[str, Any]], key: str) -> dict[str, float]:
+    values = [r[key] for r in rows]
+    return {key: statistics.median(values), f"{key}_min": min(values), f"{key}_max": max(values)}
+
+
+def _recorded_sim() -> None:
+    """What ``corral sim`` times: the engine writing the whole session to MCAP."""
+    from agent.engine import Engine
+    from agent.scenario import load_scenario
+    from agent.synthesis import synthesise
+    from bridge.session import SessionMeta, SessionWriter
+
+    sc = load_scenario(PAPER)
+    meta = SessionMeta(swarm=sc.swarm, clock="sim", scenario=dict(sc.resolved),
+                       followers=sc.follower_ids, leaders=sc.leader_ids,
+                       position=sc.position, dt_s=sc.dt_s)
+    with tempfile.TemporaryDirectory() as d, SessionWriter(Path(d) / "s.mcap", metadata=meta) as w:
+        Engine(sc, synthesise(sc)).run(sink=w.write)
+
+
+def bench_lockstep(quick: bool) -> list[dict[str, Any]]:
+    """The paper scenario as a 7-process lockstep swarm beside ``corral sim`` of it; then
+    generated scenarios of 8, 16, 32 and 64 agent processes (3 leaders + followers)."""
+    from agent.generate import generated_scenario, to_toml
 
     rows = []
-    sc = load_scenario(PAPER)
-    for _ in range(1 if quick else 3):
+    sim_x = 15.0 / _timed(_recorded_sim, 1 if quick else 3)[0]
+    # a 20-period run: the CPU of start-up, hello and stop, taken off the others
+    short = _swarm_run(PAPER, ["duration_s=0.2"])
+    startup = short["agent_cpu_s_median"]
+    _startup_cpu_s[:] = [startup]
+    runs = [_swarm_run(PAPER, [], startup_cpu_s=startup) for _ in range(1 if quick else 3)]
+    cpu_tick_ms = statistics.median(
+        1e3 * (r["cpu_s_total"] - short["cpu_s_total"]) / (r["ticks"] - short["ticks"]) for r in runs)
+    rows.append({"scenario": "paper", "agents": 7, "repeats": len(runs),
+                 "cpu_ms_per_period": cpu_tick_ms,
+                 **_spread(runs, "x_realtime"), "ticks_per_s": statistics.median(
+                     r["ticks_per_s"] for r in runs),
+                 "corral_sim_x_realtime": sim_x,
+                 "ratio_to_sim": statistics.median(r["x_realtime"] for r in runs) / sim_x,
+                 **{k: runs[0][k] for k in ("agent_cpu_pct_median", "agent_rss_mib_median")}})
+    family = (8,) if quick else (8, 16, 32, 64)
+    duration = 1.0 if quick else 3.0
+    for agents in family:
         with tempfile.TemporaryDirectory() as d:
-            res = run_swarm(sc, str(PAPER), [], Path(d))
-            clock_log = (Path(d) / "logs" / "clock.log").read_text()
-        line = next(ln for ln in clock_log.splitlines() if ln.startswith("clock:"))
-        ticks_s = float(line.split("(")[1].split()[0])
-        rows.append({"agents": 7, "ticks": res.ticks, "ticks_per_s": ticks_s,
-                     "x_realtime": ticks_s * sc.dt_s, "wall_incl_startup_s": res.wall_s})
+            path = Path(d) / f"gen{agents}.toml"
+            sc = generated_scenario(agents - 3, overrides={"duration_s": duration})
+            path.write_text(to_toml(dict(sc.resolved)))
+            repeats = 1 if quick or agents >= 64 else (3 if agents <= 16 else 2)
+            runs = [_swarm_run(path, [], startup_cpu_s=startup) for _ in range(repeats)]
+        rows.append({"scenario": f"generated-{agents - 3}", "agents": agents, "repeats": repeats,
+                     **_spread(runs, "x_realtime"), "ticks_per_s": statistics.median(
+                         r["ticks_per_s"] for r in runs),
+                     "cpu_ms_per_period": None, "corral_sim_x_realtime": None,
+                     "ratio_to_sim": None,
+                     **{k: runs[0][k] for k in ("agent_cpu_pct_median", "agent_rss_mib_median")}})
     return rows
 
 
 def bench_realtime(quick: bool) -> list[dict[str, Any]]:
-    from agent.scenario import load_scenario
-    from agent.swarm import run_swarm
-    from bridge.summary import summarize
-
-    rows = []
-    duration = 5.0 if quick else 15.0
-    overrides = ["topology.switching=fixed", f"duration_s={duration}"]
-    sc = load_scenario(PAPER, overrides)
-    with tempfile.TemporaryDirectory() as d:
-        run_swarm(sc, str(PAPER), overrides, Path(d), clock="realtime")
-        s = summarize(Path(d) / "session.mcap")
-    misses = sum(s["deadline_misses"].values())
-    rows.append({"agents": 7, "rate_hz": 1 / sc.dt_s, "periods": s["ticks"] * 4,
-                 "deadline_misses": misses, "miss_rate": misses / max(1, s["ticks"] * 4),
-                 "containment_error_final": s["containment_error_final"]})
-    return rows
+    """The paper scenario (fixed graph) as a realtime swarm at 100 Hz."""
+    duration = 3.0 if quick else 15.0
+    row = _swarm_run(PAPER, ["topology.switching=fixed", f"duration_s={duration}"],
+                     clock="realtime", startup_cpu_s=_agent_startup_cpu())
+    return [{"agents": 7, "rate_hz": 100, **row}]
 
 
 def bench_latency(quick: bool) -> list[dict[str, Any]]:
@@ -127,26 +210,32 @@ def bench_latency(quick: bool) -> list[dict[str, Any]]:
 
 
 def bench_realtime_capacity(quick: bool) -> list[dict[str, Any]]:
-    """Agent processes (followers of a generated scenario, plus 3 leaders) at 100 Hz."""
+    """Agent processes (followers of a generated scenario, plus 3 leaders) at 100 Hz, with
+    each agent's CPU while running (its start-up taken off) and peak memory."""
     from agent.generate import generated_scenario, to_toml
-    from agent.scenario import load_scenario
-    from agent.swarm import run_swarm
-    from bridge.summary import summarize
 
     rows = []
-    for p in (5, 13) if quick else (5, 13, 29, 61):
+    startup = _agent_startup_cpu()
+    for agents in (8,) if quick else (8, 12, 16, 24, 32, 64):
         with tempfile.TemporaryDirectory() as d:
             path = Path(d) / "gen.toml"
-            path.write_text(to_toml(dict(generated_scenario(p, overrides={"duration_s": 5.0}).resolved)))
-            sc = load_scenario(path)
-            res = run_swarm(sc, str(path), [], Path(d) / "out", clock="realtime")
-            s = summarize(res.session)
-        misses = sum(s["deadline_misses"].values())
-        periods = s["ticks"] * p
-        rows.append({"agents": p + 3, "rate_hz": 100, "follower_periods": periods,
-                     "deadline_misses": misses, "miss_rate": misses / max(1, periods),
-                     "ticks_incomplete": s["ticks_incomplete"]})
+            sc = generated_scenario(agents - 3, overrides={"duration_s": 3.0 if quick else 5.0})
+            path.write_text(to_toml(dict(sc.resolved)))
+            row = _swarm_run(path, [], clock="realtime", startup_cpu_s=startup)
+        rows.append({"agents": agents, "rate_hz": 100, **row})
     return rows
+
+
+def bench_mavlink(quick: bool) -> list[dict[str, Any]]:
+    from bench.bench_mavlink import run
+
+    return run(quick)
+
+
+def bench_sessions(quick: bool) -> list[dict[str, Any]]:
+    from bench.bench_sessions import run
+
+    return run(quick)
 
 
 SECTIONS: dict[str, Callable[[bool], list[dict[str, Any]]]] = {
@@ -156,6 +245,19 @@ SECTIONS: dict[str, Callable[[bool], list[dict[str, Any]]]] = {
     "paper": bench_paper_matrix,
     "lockstep": bench_lockstep,
     "realtime": bench_realtime,
+    "mavlink": bench_mavlink,
+    "sessions": bench_sessions,
+}
+
+#: the columns printed where a section's rows carry more (all of them go to results.json)
+_RT = ("agents", "rate_hz", "follower_periods", "deadline_misses", "miss_rate",
+       "agent_cpu_pct_median", "agent_cpu_pct_max", "agent_rss_mib_median", "wall_incl_startup_s")
+COLUMNS: dict[str, tuple[str, ...]] = {
+    "realtime": (*_RT, "containment_error_final"),
+    "realtime_capacity": _RT,
+    "mavlink": ("vehicles", "host", "loop", "telemetry_hz_min", "setpoint_hz_min", "miss_rate",
+                "latency_p50_ms", "latency_p99_ms", "latency_max_ms", "bridge_cpu_pct",
+                "sim_cpu_pct", "load1", "sustained"),
 }
 
 
@@ -163,7 +265,7 @@ def _print(name: str, rows: list[dict[str, Any]]) -> None:
     print(f"\n## {name}")
     if not rows:
         return
-    cols = list(rows[0])
+    cols = [c for c in COLUMNS.get(name, tuple(rows[0])) if c in rows[0]]
     fmt = [max(len(c), *(len(_cell(r[c])) for r in rows)) for c in cols]
     print("  ".join(c.ljust(w) for c, w in zip(cols, fmt, strict=True)))
     for r in rows:

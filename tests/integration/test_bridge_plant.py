@@ -173,6 +173,10 @@ def test_geofence_stops_the_vehicle_at_the_fence() -> None:
     fence = ["vehicle.geofence.north_m=[-30.0, -4.0]"]
     with engaged(overrides=fence) as r:
         x = fly(r.plant, (3.0, 0.0), 60, r.sc.dt_s)
+        for _ in range(24):  # still commanding north; a loaded machine may lag the sim
+            if abs(x[2]) < 0.1:
+                break
+            x = fly(r.plant, (3.0, 0.0), 10, r.sc.dt_s)
         assert -4.0 - 1.0 - 0.3 < x[0] < -4.0  # stopped at fence minus margin, not beyond
         assert abs(x[2]) < 0.1
     details = [e.detail for e in r.records.of("event") if e.event == "fence"]

@@ -1,0 +1,535 @@
+"""Recording and replay: recorder messages per second without loss; replay and
+``--verify`` speed over real time (targets: recorder >= 100k msg/s, replay >= 100x).
+
+*recorder*: a real ``corral record`` process (a Zenoh client on loopback) records what a
+publisher process says under ``corral/paper/**``. The publisher is the Zenoh router the
+recorder connects to (one hop, as the swarm's hub is) and impersonates the clock and the
+agents: per step it waits for the recorder's hello, says the clock's ``trigger``, offers
+valid wire records (telemetry, leader states and beacons in a paper swarm's mix,
+pre-encoded by :func:`agent.wire.encode`) at a paced rate or as fast as it can, then every
+follower's last telemetry and the clock's ``stop``, and watches the file until its footer
+is written. The file is read back: ``lost`` = sent - recorded, and ``intact`` says every
+topic holds exactly the bytes sent on it, in order. Publishers block rather than drop
+(reliable, ``CongestionControl.BLOCK``) and the recorder queues what it has not written
+yet, so a recorder that cannot keep up shows as back-pressure (``send_msg_s`` below the
+offered rate) or as ``lag_s`` (the file was finished that long after the last message was
+sent), not as loss. ``msg_s`` = recorded / (footer written - first message sent);
+``cpu_us_msg`` = the recorder process's CPU (all threads) per message recorded.
+*recorder loop, no bus* times :func:`bridge.recorder.run_recorder` in this process on
+the in-memory bus with the whole run queued before it starts: its own ceiling.
+
+*replay*: ``corral replay --as-fast-as-possible`` over Zenoh (a client of a router in this
+process that counts every message) and :func:`bridge.replay.replay` on the in-memory bus
+(a subscriber counting), for a ``corral sim`` session of the paper scenario (and, in full
+mode, a lockstep swarm's). ``x_realtime`` = session span (first to last timed record) /
+the replay's own wall time (reading the file and publishing; without process start-up or
+opening the Zenoh session, which ``wall_incl_startup_s`` includes).
+
+*verify*: :func:`bridge.verify.verify`, what ``corral replay --verify`` runs (reading the
+session, then re-running every follower), in this process; ``x_realtime`` = session span
+/ its wall time.
+
+    python -m bench.bench_sessions [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import queue
+import random
+import re
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import IO, Any, Final
+
+ROOT: Final = Path(__file__).resolve().parent.parent
+PAPER: Final = ROOT / "scenarios" / "paper.toml"
+SWARM: Final = "paper"
+_MAGIC: Final = b"\x89MCAP0\r\n"
+_POOL_TICKS: Final = 512  # ticks of distinct pre-encoded payloads, cycled
+HELLO_TIMEOUT_S: Final = 30.0
+DONE_TIMEOUT_S: Final = 60.0  # from the stop message to the footer
+#: every row has these columns (None where one does not apply), in this order
+COLUMNS: Final = ("what", "offered_msg_s", "messages", "lost", "intact", "msg_s", "send_msg_s",
+                  "lag_s", "cpu_us_msg", "x_realtime", "wall_s", "wall_min_s", "wall_max_s",
+                  "wall_incl_startup_s")
+
+Traffic = list[tuple[str, bytes]]
+
+
+def _row(**values: Any) -> dict[str, Any]:
+    unknown = set(values) - set(COLUMNS)
+    if unknown:
+        raise KeyError(f"bench row: unknown columns {sorted(unknown)}")
+    return {c: values.get(c) for c in COLUMNS}
+
+
+# ------------------------------------------------------------------ the publisher
+
+
+def _pool(last_tick: int) -> tuple[Traffic, Traffic]:
+    """Pre-encoded ``(key, payload)`` of a paper swarm's traffic, per tick 4 telemetry,
+    3 leader states and one beacon (about the mix of a ``corral sim`` session); and every
+    follower's telemetry of ``last_tick``, which the recorder waits for after the stop."""
+    from agent.wire import Beacon, LeaderState, Telemetry, encode, key
+
+    rng = random.Random(8)
+    followers, leaders = ("F1", "F2", "F3", "F4"), ("L5", "L6", "L7")
+
+    def vec() -> tuple[float, float]:
+        return rng.uniform(-8, 8), rng.uniform(-8, 8)
+
+    def telemetry(fid: str, tick: int) -> tuple[str, bytes]:
+        rec = Telemetry(fid, tick, tick * 10_000_000, vec(), (rng.uniform(-20, 20),), vec(),
+                        "G1", (("L5", 1.0), ("F4", rng.uniform(0, 2))))
+        return key(SWARM, "telemetry", fid), encode(rec)
+
+    pool = []
+    for tick in range(_POOL_TICKS):
+        stamp = tick * 10_000_000
+        pool += [telemetry(fid, tick) for fid in followers]
+        pool += [(key(SWARM, "leader", lid), encode(LeaderState(lid, tick, tick, stamp, vec(),
+                                                                 vec())))
+                 for lid in leaders]
+        fid = followers[tick % len(followers)]
+        pool.append((key(SWARM, "beacon", fid),
+                     encode(Beacon(fid, tick, tick, stamp, vec(), vec(), "event"))))
+    return pool, [telemetry(fid, last_tick) for fid in followers]
+
+
+def _clock(phase: str, tick: int) -> tuple[str, bytes]:
+    from agent.wire import ClockTick, encode, key
+
+    return key(SWARM, "clock"), encode(ClockTick(tick, tick * 10_000_000, phase))
+
+
+def _footer_written(path: Path) -> bool:
+    try:
+        with open(path, "rb") as f:
+            size = f.seek(0, os.SEEK_END)
+            if size < 2 * len(_MAGIC):
+                return False
+            f.seek(size - len(_MAGIC))
+            return f.read(len(_MAGIC)) == _MAGIC
+    except OSError:
+        return False
+
+
+def _publish_step(bus: Any, hello: threading.Event, step: dict[str, Any], pool: Traffic,
+                  last: Traffic, last_tick: int) -> dict[str, Any]:
+    """One recorder's run: its hello (answered with a line; the run starts at the next
+    line of stdin), trigger, the paced traffic, the last telemetry, stop, the footer."""
+    if not hello.wait(HELLO_TIMEOUT_S):
+        return {"error": f"no hello from the recorder in {HELLO_TIMEOUT_S:g} s"}
+    print(json.dumps({"hello": True}), flush=True)
+    if not sys.stdin.readline():
+        return {"error": "stdin closed before the run"}
+    bus.publish(*_clock("trigger", 0))
+    rate: float | None = step["rate"]
+    count, max_s = int(step["count"]), float(step["max_s"])
+    publish, n_pool = bus.publish, len(pool)
+    i = 0
+    t0 = time.monotonic()
+    while i < count:
+        elapsed = time.monotonic() - t0
+        if elapsed > max_s:
+            break
+        # at most 1000 between two looks at the clock: a blocked publish may hold us up
+        upto = min(i + 1000, count)
+        if rate is not None:
+            upto = min(upto, int(elapsed * rate) + 1)  # behind (back-pressure): catch up
+            if upto <= i:  # ahead of the offered rate
+                time.sleep(min((i + 1) / rate - elapsed, 0.001))
+                continue
+        while i < upto:
+            publish(*pool[i % n_pool])
+            i += 1
+    for k, payload in last:
+        bus.publish(k, payload)
+    t_last = time.monotonic()
+    bus.publish(*_clock("stop", last_tick))
+    out = Path(step["out"])
+    while not _footer_written(out):
+        if time.monotonic() > t_last + DONE_TIMEOUT_S:
+            return {"error": f"no footer in {out} {DONE_TIMEOUT_S:g} s after the stop"}
+        time.sleep(0.002)
+    return {"sent": i + len(last), "pooled": i, "t_first": t0, "t_last": t_last,
+            "t_done": time.monotonic()}
+
+
+def _publisher(hub_cfg: str, last_tick: int) -> None:
+    """The publisher process: a Zenoh router that runs one step per line of stdin (a
+    JSON object: ``rate`` msg/s or null, ``count``, ``max_s``, ``out``; then, once it
+    answered ``hello``, any line to start) and answers each with a JSON line of
+    monotonic times (CLOCK_MONOTONIC: comparable across processes); exits at the end of
+    stdin."""
+    from agent.bus import ZenohBus, ZenohOptions
+    from agent.wire import key
+
+    pool, last = _pool(last_tick)
+    hello = threading.Event()
+
+    def on_ack(_k: str, payload: bytes) -> None:
+        if b'"hello"' in payload:
+            hello.set()
+
+    with ZenohBus(ZenohOptions(config_file=Path(hub_cfg))) as bus:
+        bus.subscribe(key(SWARM, "ack", "recorder"), on_ack)
+        print(json.dumps({"ready": True}), flush=True)
+        while line := sys.stdin.readline():
+            hello.clear()
+            answer = _publish_step(bus, hello, json.loads(line), pool, last, last_tick)
+            print(json.dumps(answer), flush=True)
+
+
+# ------------------------------------------------------------------ processes
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class _Lines:
+    """The JSON lines a child prints, read by a thread so that waiting can time out."""
+
+    def __init__(self, stream: IO[str]) -> None:
+        self._q: queue.SimpleQueue[str | None] = queue.SimpleQueue()
+
+        def pump() -> None:
+            for line in stream:
+                self._q.put(line)
+            self._q.put(None)
+
+        threading.Thread(target=pump, daemon=True).start()
+
+    def next(self, timeout_s: float, what: str) -> dict[str, Any]:
+        try:
+            line = self._q.get(timeout=timeout_s)
+        except queue.Empty:
+            raise RuntimeError(f"{what}: no answer in {timeout_s:g} s") from None
+        if line is None:
+            raise RuntimeError(f"{what}: the process ended")
+        obj: dict[str, Any] = json.loads(line)
+        if "error" in obj:
+            raise RuntimeError(f"{what}: {obj['error']}")
+        return obj
+
+
+@contextlib.contextmanager
+def _child(argv: Sequence[str], log: Path | None = None,
+           stdin: bool = False) -> Iterator[subprocess.Popen[str]]:
+    """A child process in ROOT, its output in ``log`` (else piped). On the way out its
+    stdin is closed and it gets 5 s to end; one still running then is killed."""
+    out: Any = subprocess.PIPE if log is None else open(log, "w")  # noqa: SIM115
+    try:
+        proc = subprocess.Popen(list(argv), cwd=ROOT, text=True, stdout=out,
+                                stderr=subprocess.STDOUT if log else None,
+                                stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
+                                env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        try:
+            yield proc
+        finally:
+            if proc.stdin is not None:
+                with contextlib.suppress(OSError):
+                    proc.stdin.close()
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=10)
+    finally:
+        if log is not None:
+            out.close()
+
+
+def _cpu_s(pid: int) -> float:
+    """CPU time (user + system, all threads) a live process has used, in seconds."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _corral(*args: str) -> list[str]:
+    return [sys.executable, "-m", "agent.cli", *args]
+
+
+# ------------------------------------------------------------------ recorder
+
+
+def _read_back(path: Path, pool: Traffic, last: Traffic, pooled: int) -> tuple[int, bool]:
+    """Messages of the traffic recorded, and whether the file is complete and each topic
+    holds exactly the bytes sent on it, in order."""
+    from bridge.recover import RawMessage, RawScan
+
+    sent: dict[str, list[bytes]] = {}
+    for i in range(pooled):
+        k, payload = pool[i % len(pool)]
+        sent.setdefault(k, []).append(payload)
+    for k, payload in last:
+        sent.setdefault(k, []).append(payload)
+    got: dict[str, list[bytes]] = {k: [] for k in sent}
+    scan = RawScan(path)
+    for item in scan:
+        if isinstance(item, RawMessage) and item.channel.topic in got:
+            got[item.channel.topic].append(item.data)
+    return sum(map(len, got.values())), scan.status.complete and got == sent
+
+
+def bench_recorder(quick: bool, tmp: Path) -> list[dict[str, Any]]:
+    """One ``corral record`` per offered rate (see the module docstring), then a row
+    with the highest rate it kept up with: nothing lost, the bytes intact, the publisher
+    not held back (>= 95 % of the rate) and the file finished < 0.5 s after the last
+    message; and the best ``msg_s`` of a lossless step."""
+    from agent.scenario import load_scenario
+    from agent.swarm import hub_configs
+
+    last_tick = load_scenario(PAPER).ticks - 1
+    pool, last = _pool(last_tick)
+    hub_cfg, client_cfg = hub_configs(tmp, _free_port())
+    steps: list[int | None] = [10_000, 30_000, 100_000, None]
+    if not quick:
+        steps.insert(3, 200_000)
+    count, max_s = (100_000, 1.0) if quick else (300_000, 3.0)
+    rows = []
+    pub_argv = [sys.executable, "-c", "import sys; from bench.bench_sessions import "
+                "_publisher; _publisher(sys.argv[1], int(sys.argv[2]))", str(hub_cfg),
+                str(last_tick)]
+    with _child(pub_argv, stdin=True) as pub:
+        assert pub.stdin is not None and pub.stdout is not None
+        lines = _Lines(pub.stdout)
+        lines.next(30.0, "publisher start")
+        for rate in steps:
+            name = f"rec-{rate or 'afap'}"
+            out, log = tmp / f"{name}.mcap", tmp / f"{name}.log"
+            t_start = time.monotonic()
+            with _child(_corral("record", str(PAPER), "--out", str(out), "--config",
+                                str(client_cfg)), log=log) as rec:
+                pub.stdin.write(json.dumps({"rate": rate, "count": count, "max_s": max_s,
+                                            "out": str(out)}) + "\n")
+                pub.stdin.flush()
+                lines.next(HELLO_TIMEOUT_S + 10, name)
+                cpu0 = _cpu_s(rec.pid)  # up and idle (saying hello): start-up left out
+                pub.stdin.write("go\n")
+                pub.stdin.flush()
+                res = lines.next(max_s + DONE_TIMEOUT_S + 10, name)
+                cpu = _cpu_s(rec.pid) - cpu0
+                code = rec.wait(timeout=30)
+            text = log.read_text()
+            m = re.search(r"recorder: (\d+) messages written, (\d+) rejected", text)
+            if code != 0 or m is None or int(m.group(2)):
+                raise RuntimeError(f"corral record exited with {code}: {text[-500:]}")
+            recorded, intact = _read_back(out, pool, last, int(res["pooled"]))
+            out.unlink()
+            sent, span = int(res["sent"]), res["t_done"] - res["t_first"]
+            rows.append(_row(
+                what="recorder" if rate else "recorder afap", offered_msg_s=rate,
+                messages=sent, lost=sent - recorded, intact=intact, msg_s=recorded / span,
+                send_msg_s=sent / (res["t_last"] - res["t_first"]),
+                lag_s=res["t_done"] - res["t_last"], cpu_us_msg=1e6 * cpu / max(recorded, 1),
+                wall_s=span, wall_incl_startup_s=res["t_done"] - t_start))
+    kept = [r["offered_msg_s"] for r in rows if r["offered_msg_s"] and r["lost"] == 0
+            and r["intact"] and r["send_msg_s"] >= 0.95 * r["offered_msg_s"]
+            and r["lag_s"] < 0.5]
+    lossless = [r["msg_s"] for r in rows if r["lost"] == 0 and r["intact"]]
+    rows.append(_row(what="recorder max lossless", offered_msg_s=max(kept, default=None),
+                     msg_s=max(lossless, default=None)))
+    return rows
+
+
+def bench_recorder_loop(quick: bool, tmp: Path) -> dict[str, Any]:
+    """:func:`bridge.recorder.run_recorder` in this process on a :class:`MemoryBus`, the
+    whole run queued at its first hello: what its own loop (validate every payload,
+    write, finish the file) does per second and per message of CPU."""
+    from agent.bus import MemoryNetwork
+    from agent.scenario import load_scenario
+    from agent.wire import key
+    from bridge.recorder import run_recorder
+    from bridge.session import SessionMeta
+
+    sc = load_scenario(PAPER)
+    meta = SessionMeta(swarm=sc.swarm, clock="lockstep", scenario=dict(sc.resolved),
+                       followers=sc.follower_ids, leaders=sc.leader_ids, position=sc.position,
+                       dt_s=sc.dt_s)
+    pool, last = _pool(sc.ticks - 1)
+    count = 30_000 if quick else 100_000
+    script = [_clock("trigger", 0), *(pool[i % len(pool)] for i in range(count)), *last,
+           _clock("stop", sc.ticks - 1)]
+    walls, cpus = [], []
+    for _ in range(1 if quick else 3):
+        network = MemoryNetwork()
+        feeder = network.bus()
+        filled: list[float] = []
+
+        def on_hello(_k: str, payload: bytes, feeder: Any = feeder,
+                     filled: list[float] = filled) -> None:
+            # delivery is synchronous: this runs in the recorder's thread, in its publish
+            if filled or b'"hello"' not in payload:
+                return
+            filled.append(0.0)
+            for k, p in script:
+                feeder.publish(k, p)
+            filled[:] = [time.perf_counter(), time.thread_time()]
+
+        feeder.subscribe(key(SWARM, "ack", "recorder"), on_hello)
+        out = tmp / "loop.mcap"
+        stats = run_recorder(network.bus(), out, meta, sc.ticks - 1)
+        end, end_cpu = time.perf_counter(), time.thread_time()
+        if len(filled) != 2 or stats.written != len(script) or stats.rejected:
+            raise RuntimeError(f"recorder loop: {stats} of {len(script)} messages")
+        walls.append(end - filled[0])
+        cpus.append(end_cpu - filled[1])
+        out.unlink()
+    med = statistics.median(walls)
+    return _row(what="recorder loop, no bus", messages=len(script), lost=0,
+                msg_s=len(script) / med, cpu_us_msg=1e6 * statistics.median(cpus) / len(script),
+                wall_s=med, wall_min_s=min(walls), wall_max_s=max(walls))
+
+
+# ------------------------------------------------------------------ replay, verify
+
+
+def _spread(values: list[float]) -> tuple[float, float, float]:
+    return statistics.median(values), min(values), max(values)
+
+
+def bench_replay_memory(session: Path, repeats: int, what: str) -> dict[str, Any]:
+    from agent.bus import MemoryBus
+    from bridge.replay import replay
+
+    walls, published, span = [], 0, 0.0
+    for _ in range(repeats):
+        bus = MemoryBus()
+        seen = [0]
+
+        def on_msg(_k: str, _p: bytes, seen: list[int] = seen) -> None:
+            seen[0] += 1
+
+        bus.subscribe(f"corral/{SWARM}/**", on_msg)
+        stats = replay(session, bus, speed=None)
+        if seen[0] != stats.published:
+            raise RuntimeError(f"{what}: {stats.published} published, {seen[0]} delivered")
+        walls.append(stats.wall_s)
+        published, span = stats.published, stats.span_s
+    med, lo, hi = _spread(walls)
+    return _row(what=what, messages=published, msg_s=published / med, x_realtime=span / med,
+                wall_s=med, wall_min_s=lo, wall_max_s=hi)
+
+
+_DESCRIBE: Final = re.compile(r"replayed (\d+) messages .*\(([\d.]+) s of session\) in ([\d.]+) s")
+
+
+def bench_replay_zenoh(session: Path, repeats: int, tmp: Path, what: str) -> dict[str, Any]:
+    """``corral replay --as-fast-as-possible`` into a router here that counts arrivals."""
+    from agent.bus import ZenohBus, ZenohOptions
+    from agent.swarm import hub_configs
+
+    hub_cfg, client_cfg = hub_configs(tmp, _free_port())
+    walls, totals, published, span = [], [], 0, 0.0
+    got = threading.Condition()
+    count = [0]
+
+    def on_msg(_k: str, _p: bytes) -> None:
+        with got:
+            count[0] += 1
+            got.notify_all()
+
+    with ZenohBus(ZenohOptions(config_file=hub_cfg)) as hub:
+        hub.subscribe(f"corral/{SWARM}/**", on_msg)
+        for _ in range(repeats):
+            with got:
+                count[0] = 0
+            t0 = time.perf_counter()
+            proc = subprocess.run(
+                _corral("replay", str(session), "--as-fast-as-possible", "--config",
+                        str(client_cfg)), cwd=ROOT, capture_output=True, text=True, timeout=120)
+            totals.append(time.perf_counter() - t0)
+            m = _DESCRIBE.search(proc.stdout)
+            if proc.returncode != 0 or m is None:
+                raise RuntimeError(f"corral replay exited with {proc.returncode}: "
+                                   f"{proc.stdout}{proc.stderr}")
+            published, span = int(m.group(1)), float(m.group(2))
+            walls.append(float(m.group(3)))
+            def arrived(n: int = published) -> bool:
+                return count[0] >= n
+
+            with got:  # the replay has ended: all it published is on its way or here
+                if not got.wait_for(arrived, timeout=10):
+                    raise RuntimeError(f"{what}: {published} published, {count[0]} received")
+    med, lo, hi = _spread(walls)
+    return _row(what=what, messages=published, msg_s=published / med, x_realtime=span / med,
+                wall_s=med, wall_min_s=lo, wall_max_s=hi,
+                wall_incl_startup_s=statistics.median(totals))
+
+
+def bench_verify(session: Path, repeats: int, what: str) -> dict[str, Any]:
+    from bridge.replay import UNTIMED_KINDS
+    from bridge.session import read_session
+    from bridge.verify import verify
+
+    messages = read_session(session).messages
+    stamps = [m.log_time_ns for m in messages if m.kind not in UNTIMED_KINDS]
+    span = (max(stamps) - min(stamps)) / 1e9
+    walls = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        report = verify(session)
+        walls.append(time.perf_counter() - t0)
+        if not report.identical:
+            raise RuntimeError(f"{what}: {report.describe()}")
+    med, lo, hi = _spread(walls)
+    return _row(what=what, messages=len(messages), msg_s=len(messages) / med,
+                x_realtime=span / med, wall_s=med, wall_min_s=lo, wall_max_s=hi)
+
+
+def _session(tmp: Path, name: str, argv: list[str]) -> Path:
+    out = tmp / name
+    proc = subprocess.run(_corral(*argv, "--out", str(out), "--quiet"), cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    if proc.returncode != 0:
+        raise RuntimeError(f"corral {argv[0]} exited with {proc.returncode}: "
+                           f"{proc.stdout}{proc.stderr}")
+    return out / "session.mcap"
+
+
+def run(quick: bool) -> list[dict[str, Any]]:
+    """The section's rows (see the module docstring); quick: shorter steps, one repeat,
+    no lockstep swarm."""
+    repeats = 1 if quick else 3
+    with tempfile.TemporaryDirectory(prefix="corral-bench-sessions-") as d:
+        tmp = Path(d)
+        rows = bench_recorder(quick, tmp)
+        rows.append(bench_recorder_loop(quick, tmp))
+        sessions = {"sim": _session(tmp, "sim", ["sim", str(PAPER)])}
+        if not quick:
+            sessions["lockstep"] = _session(tmp, "lockstep",
+                                            ["swarm", str(PAPER), "--clock", "lockstep"])
+        for name, path in sessions.items():
+            rows.append(bench_replay_zenoh(path, repeats, tmp, f"replay zenoh afap {name}"))
+            rows.append(bench_replay_memory(path, repeats, f"replay memory afap {name}"))
+            rows.append(bench_verify(path, repeats, f"verify {name}"))
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench.bench_sessions")
+    ap.add_argument("--quick", action="store_true", help="shorter steps, one repeat")
+    args = ap.parse_args(argv)
+    for r in run(args.quick):
+        print({k: round(v, 4) if isinstance(v, float) else v for k, v in r.items()
+               if v is not None})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
