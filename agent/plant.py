@@ -84,6 +84,12 @@ class Plant(Protocol):
         """Hold input u (m,) over the current period, which then ends."""
         ...
 
+    def await_fresh(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` for a state newer than the last :meth:`state` gave (a
+        vehicle's next telemetry); whether one came. True at once for a plant that
+        :meth:`apply` steps."""
+        ...
+
     def prepare(self) -> None:
         """Make the plant ready to be commanded (a vehicle: arm and take off). Blocks."""
         ...
@@ -153,6 +159,9 @@ class LinearBackend:
 
     def apply(self, u: Arr) -> None:
         self._plant.step(u)
+
+    def await_fresh(self, timeout_s: float) -> bool:
+        return True
 
     def close(self) -> None:
         pass

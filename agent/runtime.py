@@ -54,7 +54,8 @@ from agent.wire import (
     key,
 )
 
-__all__ = ["Inbox", "RunStats", "run_clock", "run_follower", "run_leader"]
+__all__ = ["Inbox", "RunStats", "await_vehicle", "run_clock", "run_follower", "run_leader",
+           "vehicle_period_opens"]
 
 _log = logging.getLogger("corral.runtime")
 
@@ -387,6 +388,25 @@ def _sleep_until(t_ns: int) -> None:
         time.sleep(left / 1e9)
 
 
+def vehicle_period_opens(due_ns: int, period_ns: int) -> int:
+    """When a vehicle follower's period due at ``due_ns`` may start: half a period early.
+
+    A vehicle follower runs each period on the vehicle's next position rather than on
+    the clock alone (:func:`await_vehicle`): its telemetry comes at the control rate but
+    at a phase of its own, and a period run at ``due_ns`` would compute its setpoint
+    from a position up to a whole period old. The period runs once a position newer
+    than the last one used has arrived, within half a period either side of ``due_ns``
+    (one arrival per window at the control rate), and at the window's end on the newest
+    position if none has (late or lost telemetry)."""
+    return due_ns - period_ns // 2
+
+
+def await_vehicle(plant: Plant, due_ns: int, period_ns: int) -> bool:
+    """Wait, until half a period after ``due_ns``, for the plant's next state; whether it
+    came (see :func:`vehicle_period_opens`)."""
+    return plant.await_fresh(max(0.0, (due_ns + period_ns // 2 - time.time_ns()) / 1e9))
+
+
 def _follower_realtime(sc: Scenario, fid: str, gains: Gains, plant: Plant, inbox: Inbox,
                        publish: Publish, stats: RunStats, speed: float,
                        poll: Poll | None = None,
@@ -409,12 +429,15 @@ def _follower_realtime(sc: Scenario, fid: str, gains: Gains, plant: Plant, inbox
     engaged_at = time.monotonic()
     for k in range(sc.ticks):
         due = epoch + k * period_ns
+        opens = vehicle_period_opens(due, period_ns) if vehicle else due
         if vehicle:  # an operator's command is acted on when it arrives, not next period
             assert emit is not None
-            while (left := due - time.time_ns()) > 0 and inbox.wait(
+            while (left := opens - time.time_ns()) > 0 and inbox.wait(
                     lambda: bool(inbox.commands), left / 1e9):
                 _operator_commands(fid, plant, inbox, emit)
-        _sleep_until(due)
+        _sleep_until(opens)
+        if vehicle:
+            await_vehicle(plant, due, period_ns)
         if inbox.clock and any(m.phase == "stop" for m in inbox.clock):
             break
         with inbox.cond:

@@ -209,12 +209,40 @@ def bench_latency(quick: bool) -> list[dict[str, Any]]:
     return run(1000 if quick else 5000)
 
 
+_BARE_LOOP = """
+import json, sys, time
+from agent.runtime import _sleep_until
+period, n = 10_000_000, int(sys.argv[1])
+epoch, late = time.time_ns() + 100_000_000, []
+for k in range(n):
+    _sleep_until(epoch + k * period)
+    late.append(time.time_ns() - (epoch + k * period))
+print(json.dumps(late))
+"""
+
+
+def _bare_loop(seconds: float) -> dict[str, Any]:
+    """The machine's own floor: one process that only sleeps to each 100 Hz period (as
+    an agent does) and notes how late it woke; a wake-up more than a period late is the
+    deadline miss no agent could avoid."""
+    import subprocess
+
+    n = round(seconds * 100)
+    out = subprocess.run([sys.executable, "-c", _BARE_LOOP, str(n)], capture_output=True,
+                         text=True, check=True, timeout=seconds + 30, cwd=ROOT)
+    late = sorted(json.loads(out.stdout))
+    misses = sum(1 for x in late if x > 10_000_000)
+    return {"agents": 0, "rate_hz": 100, "follower_periods": n, "deadline_misses": misses,
+            "miss_rate": misses / n, "late_p99_ms": late[int(0.99 * (n - 1))] / 1e6,
+            "late_max_ms": late[-1] / 1e6}
+
+
 def bench_realtime_capacity(quick: bool) -> list[dict[str, Any]]:
     """Agent processes (followers of a generated scenario, plus 3 leaders) at 100 Hz, with
     each agent's CPU while running (its start-up taken off) and peak memory."""
     from agent.generate import generated_scenario, to_toml
 
-    rows = []
+    rows = [_bare_loop(3.0 if quick else 10.0)]
     startup = _agent_startup_cpu()
     for agents in (8,) if quick else (8, 12, 16, 24, 32, 64):
         with tempfile.TemporaryDirectory() as d:
@@ -250,7 +278,7 @@ SECTIONS: dict[str, Callable[[bool], list[dict[str, Any]]]] = {
 }
 
 #: the columns printed where a section's rows carry more (all of them go to results.json)
-_RT = ("agents", "rate_hz", "follower_periods", "deadline_misses", "miss_rate",
+_RT = ("agents", "rate_hz", "follower_periods", "deadline_misses", "miss_rate", "late_p99_ms",
        "agent_cpu_pct_median", "agent_cpu_pct_max", "agent_rss_mib_median", "wall_incl_startup_s")
 COLUMNS: dict[str, tuple[str, ...]] = {
     "realtime": (*_RT, "containment_error_final"),
@@ -265,11 +293,12 @@ def _print(name: str, rows: list[dict[str, Any]]) -> None:
     print(f"\n## {name}")
     if not rows:
         return
-    cols = [c for c in COLUMNS.get(name, tuple(rows[0])) if c in rows[0]]
-    fmt = [max(len(c), *(len(_cell(r[c])) for r in rows)) for c in cols]
+    every = list(dict.fromkeys(c for r in rows for c in r))
+    cols = [c for c in COLUMNS.get(name, tuple(every)) if c in every]
+    fmt = [max(len(c), *(len(_cell(r.get(c, ""))) for r in rows)) for c in cols]
     print("  ".join(c.ljust(w) for c, w in zip(cols, fmt, strict=True)))
     for r in rows:
-        print("  ".join(_cell(r[c]).ljust(w) for c, w in zip(cols, fmt, strict=True)))
+        print("  ".join(_cell(r.get(c, "")).ljust(w) for c, w in zip(cols, fmt, strict=True)))
 
 
 def _cell(v: Any) -> str:
@@ -280,10 +309,14 @@ def _cell(v: Any) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench")
-    ap.add_argument("sections", nargs="*", choices=[*SECTIONS, []][:-1] or None)
+    ap.add_argument("sections", nargs="*", metavar="SECTION",
+                    help=f"any of: {' '.join(SECTIONS)} (default: all)")
     ap.add_argument("--quick", action="store_true", help="smaller and fewer runs (about a minute)")
     ap.add_argument("--out", default=str(ROOT / "bench" / "results.json"))
     args = ap.parse_args(argv)
+    unknown = [name for name in args.sections if name not in SECTIONS]
+    if unknown:
+        ap.error(f"unknown section {', '.join(unknown)}; choose from {', '.join(SECTIONS)}")
     results: dict[str, Any] = {"machine": {"python": sys.version.split()[0],
                                            "platform": platform.platform(),
                                            "cpus": __import__("os").cpu_count()},

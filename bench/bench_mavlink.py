@@ -14,9 +14,12 @@ A worker is a follower loop without Zenoh: each period it reads the newest telem
 ``plant.state()``, computes a velocity setpoint (a proportional law towards a point on a
 small circle) and sends it with ``plant.apply(u)``. ``loop="telemetry"`` runs a period per
 fresh LOCAL_POSITION_NED (it waits on the link's condition variable): the bridge's own
-latency. ``loop="clocked"`` runs on a 50 Hz wall clock, as ``agent.runtime`` does today
-(sleep until the period is due, then read whatever telemetry is newest): its latency also
-holds the phase between the vehicle's clock and the follower's, up to one period.
+latency. ``loop="runtime"`` runs as ``agent.runtime`` runs a vehicle follower: on a 50 Hz
+wall clock, each period opening half a period before it is due and running on the first
+LOCAL_POSITION_NED newer than the last one used (at most half a period after it is due;
+``agent.runtime.vehicle_period_opens``). Sleeping until the period is due and reading
+whatever is newest -- how the runtime ran before -- puts the phase between the vehicle's
+clock and the follower's, up to a whole period, into the latency.
 
 Latency is measured in the worker, from the outside (wrappers installed in the worker,
 bridge code unchanged except that the TCP read uses ``recvmsg`` to get its timestamp):
@@ -174,6 +177,8 @@ def _fly(plant: MavlinkPlant, loop: str, t0_ns: int, end_ns: int) -> dict[str, A
     window ``[t0_ns, end_ns)``. Runs on the calling thread; bounded by ``end_ns``."""
     import numpy as np
 
+    from agent.runtime import _sleep_until, await_vehicle, vehicle_period_opens
+
     link = plant.link
     probe = _probe(link)
     probe.loop_thread = threading.get_ident()
@@ -192,11 +197,11 @@ def _fly(plant: MavlinkPlant, loop: str, t0_ns: int, end_ns: int) -> dict[str, A
 
             if not link.wait(newer, min(0.1, (end_ns - now) / 1e9)):
                 continue
-        else:
+        else:  # as agent.runtime._follower_realtime runs a vehicle follower's period
             k += 1
             due = start_ns + k * PERIOD_NS
-            while (left := due - time.time_ns()) > 0:  # as agent.runtime._sleep_until
-                time.sleep(left / 1e9)
+            _sleep_until(vehicle_period_opens(due, PERIOD_NS))
+            await_vehicle(plant, due, PERIOD_NS)
         if sent0 is None and time.time_ns() >= t0_ns:
             sent0 = probe.setpoints
         x = plant.state()
@@ -478,7 +483,7 @@ def run(quick: bool) -> list[dict[str, Any]]:
     if quick:
         return [measure(4, 4.0)]
     rows = [measure(n, 8.0) for n in (1, 4, 8, 16)]
-    rows.append(measure(16, 5.0, loop="clocked"))
+    rows.append(measure(16, 5.0, loop="runtime"))
     rows.append(measure(16, 5.0, host="threads"))
     return rows
 
@@ -489,7 +494,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--vehicles", type=int, help="one row with this many vehicles")
     ap.add_argument("--window", type=float, default=10.0, help="measured seconds (--vehicles)")
     ap.add_argument("--host", choices=("processes", "threads"), default="processes")
-    ap.add_argument("--loop", choices=("telemetry", "clocked"), default="telemetry")
+    ap.add_argument("--loop", choices=("telemetry", "runtime"), default="telemetry")
     ap.add_argument("--worker", metavar="JSON", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.worker:

@@ -149,6 +149,7 @@ class MavlinkPlant:
         self._silent = False
         self._hands_off = ""  # why the bridge no longer commands anything (a pilot took over)
         self._last_apply = 0.0
+        self._read_locals = 0  # the LOCAL_POSITION_NED count when state() last read one
         self._engaged_at = 0.0
         self._fence_limited = ""
         self._next_state_pub = 0.0
@@ -531,8 +532,15 @@ class MavlinkPlant:
             self._telemetry_lost(age)
             raise PlantError(f"{self.id}: vehicle telemetry silent for {age:.2f} s "
                              f"(limit {limit:.2f} s); stopped commanding")
-        pos, vel = self._position()
+        with link.cond:  # the count and the position it counts, together
+            self._read_locals = link.view.locals
+            pos, vel = self._position()
         return self.map.x(pos, vel)
+
+    def await_fresh(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` for a LOCAL_POSITION_NED newer than :meth:`state`'s."""
+        seen = self._read_locals
+        return self.link.wait(lambda vw: vw.locals > seen, timeout_s)
 
     def apply(self, u: Arr) -> None:
         """Send ``u`` as this period's setpoint (ENGAGED only; otherwise nothing is sent).

@@ -183,6 +183,23 @@ def test_geofence_stops_the_vehicle_at_the_fence() -> None:
     assert details and "north max" in details[0]
 
 
+def test_await_fresh_is_the_next_position_and_only_that() -> None:
+    """A vehicle follower's period runs on the next LOCAL_POSITION_NED (agent.runtime,
+    vehicle_period_opens): await_fresh is true once one newer than state()'s has come,
+    and not while the vehicle says nothing."""
+    with engaged() as r:
+        r.plant.state()
+        read = r.plant.link.view.locals
+        assert r.plant.await_fresh(WAIT_S)
+        assert r.plant.link.view.locals > read
+        assert r.plant.await_fresh(0.0)  # still newer than what state() gave: at once
+        r.tap.mute.set()
+        r.plant.state()
+        r.plant.await_fresh(0.3)  # one already past the tap when muted may still land
+        r.plant.state()
+        assert not r.plant.await_fresh(0.3)  # (state() raises after 1 s of silence)
+
+
 def test_telemetry_silence_stops_commanding_and_raises() -> None:
     with engaged() as r:
         fly(r.plant, (0.5, 0.0), 5, r.sc.dt_s)
