@@ -168,11 +168,11 @@ class ZenohBus:
         return self._closed
 
     def publish(self, key: str, payload: bytes) -> None:
-        validate_key_expr(key, concrete=True)
         with self._lock:
             self._check_open()
             publisher = self._publishers.get(key)
-            if publisher is None:
+            if publisher is None:  # a key is validated once, when first published on
+                validate_key_expr(key, concrete=True)
                 publisher = self._zcall(
                     "declare a publisher on", key,
                     lambda: self._session.declare_publisher(

@@ -25,9 +25,11 @@ from types import TracebackType
 from typing import IO, Any, Final
 
 import zstandard
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.stream_reader import StreamReader, get_chunk_data_stream
 from mcap.writer import CompressionType, Writer
 
 from agent.errors import SessionError
@@ -50,6 +52,38 @@ _DAMAGE: Final = (
     McapError, zstandard.ZstdError, ValueError, KeyError, IndexError, EOFError, RuntimeError,
     struct.error,
 )
+
+
+_MESSAGE_HEAD: Final = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_RECORD_HEAD: Final = struct.Struct("<BQ")  # opcode, length
+
+
+def _chunk_records(chunk: Chunk) -> list[Any]:
+    """The records of one chunk, as ``mcap.stream_reader.breakup_chunk`` gives them
+    (decompressed, CRC checked), with messages sliced straight out of the chunk's bytes:
+    the library reads every field through a stream object, which made reading most of
+    the time a replay took. Raises what a damaged chunk raises (``_DAMAGE``)."""
+    stream, size = get_chunk_data_stream(chunk, validate_crc=True)
+    data = stream.read(size) if size else b""
+    out: list[Any] = []
+    i = 0
+    while i < size:
+        opcode, length = _RECORD_HEAD.unpack_from(data, i)
+        body, end = i + _RECORD_HEAD.size, i + _RECORD_HEAD.size + length
+        if end > size:
+            raise McapError(f"record of {length} bytes runs past the end of its chunk")
+        if opcode == Opcode.MESSAGE:
+            if length < _MESSAGE_HEAD.size:
+                raise McapError(f"message record of {length} bytes")
+            channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, body)
+            out.append(Message(channel_id=channel_id, sequence=sequence, log_time=log_time,
+                               publish_time=publish_time,
+                               data=data[body + _MESSAGE_HEAD.size:end]))
+        elif opcode in (Opcode.CHANNEL, Opcode.SCHEMA):
+            record = ReadDataStream(io.BytesIO(data[body:end]))
+            out.append(Channel.read(record) if opcode == Opcode.CHANNEL else Schema.read(record))
+        i = end
+    return out
 
 
 @dataclass(frozen=True, slots=True)
@@ -193,7 +227,7 @@ class RawScan:
                 continue
             if isinstance(rec, Chunk):
                 try:
-                    inner = breakup_chunk(rec, validate_crc=True)
+                    inner = _chunk_records(rec)
                 except _DAMAGE as exc:
                     st.chunks_damaged += 1
                     st.problems.append(f"damaged chunk skipped: {str(exc) or type(exc).__name__}")

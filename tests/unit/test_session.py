@@ -271,3 +271,43 @@ def test_sigkilled_writer_loses_at_most_the_flush_interval(tmp_path: Path) -> No
     # everything written more than one interval (plus slack) before the kill survived
     must_have = sum(1 for t in written if t < killed_at - 0.1 - 0.15)
     assert len(ticks) >= must_have > 0
+
+
+def test_chunk_records_are_the_mcap_librarys(tmp_path: Path) -> None:
+    """bridge.recover slices messages out of a chunk itself (for replay speed); every
+    record, field by field, is what mcap's own breakup_chunk gives, and a chunk cut
+    short is an error, not fewer messages."""
+    import dataclasses
+
+    from mcap.exceptions import McapError
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    from bridge.recover import _chunk_records
+
+    path = tmp_path / "s.mcap"
+    with SessionWriter(path, metadata=META, chunk_size=2048) as w:
+        for i in range(300):
+            rec = RECORDS[i % len(RECORDS)]
+            w.write(f"corral/s1/{rec.kind}/x", rec.kind, i, wire.encode(rec))
+    with path.open("rb") as f:
+        chunks = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert len(chunks) > 3
+    n = 0
+    for chunk in chunks:
+        ours, theirs = _chunk_records(chunk), breakup_chunk(chunk, validate_crc=True)
+        assert [type(r) for r in ours] == [type(r) for r in theirs]
+        for a, b in zip(ours, theirs, strict=True):
+            assert {k: bytes(v) if isinstance(v, memoryview) else v
+                    for k, v in dataclasses.asdict(a).items()} == \
+                   {k: bytes(v) if isinstance(v, memoryview) else v
+                    for k, v in dataclasses.asdict(b).items()}
+            n += type(a).__name__ == "Message"
+    assert n == 300
+    import zstandard
+
+    raw = zstandard.decompress(chunks[0].data, chunks[0].uncompressed_size)
+    short = dataclasses.replace(chunks[0], compression="", data=raw[:-5],
+                                uncompressed_size=len(raw) - 5, uncompressed_crc=0)
+    with pytest.raises(McapError, match="past the end"):
+        _chunk_records(short)
