@@ -65,10 +65,12 @@ def _sim_summary(overrides: list[str]) -> dict[str, Any]:
 def bench_paper_matrix(quick: bool) -> list[dict[str, Any]]:
     rows = []
     triggers = {"periodic": ["trigger.rule=periodic"],
+                "relative-zoh": ["trigger.rule=relative", "trigger.hold=zoh"],
+                "relative-model": ["trigger.rule=relative", "trigger.hold=model"],
                 "mixed-zoh": ["trigger.rule=mixed", "trigger.hold=zoh"],
                 "mixed-model": ["trigger.rule=mixed", "trigger.hold=model"]}
-    for switching in ("schedule", "fixed"):
-        for law in ("fixed", "variable"):
+    for switching in ("fixed",) if quick else ("schedule", "fixed"):
+        for law in ("fixed",) if quick else ("fixed", "variable"):
             for tname, tset in triggers.items():
                 s = _sim_summary([f"topology.switching={switching}", f"coupling.law={law}", *tset])
                 rows.append({
@@ -206,7 +208,7 @@ def bench_realtime(quick: bool) -> list[dict[str, Any]]:
 def bench_latency(quick: bool) -> list[dict[str, Any]]:
     from bench.bench_latency import run
 
-    return run(1000 if quick else 5000)
+    return run(1000, 1) if quick else run(3000, 3)
 
 
 _BARE_LOOP = """
@@ -321,10 +323,15 @@ def main(argv: list[str] | None = None) -> int:
                                            "platform": platform.platform(),
                                            "cpus": __import__("os").cpu_count()},
                                "quick": args.quick}
+    took: dict[str, float] = {}
     for name in args.sections or list(SECTIONS):
+        t0 = time.perf_counter()
         rows = SECTIONS[name](args.quick)
+        took[name] = time.perf_counter() - t0
         results[name] = rows
         _print(name, rows)
+        print(f"({name}: {took[name]:.0f} s)")
+    results["seconds"] = took
     Path(args.out).write_text(json.dumps(results, indent=2) + "\n")
     print(f"\nwrote {args.out}")
     return 0

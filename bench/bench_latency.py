@@ -25,10 +25,12 @@ ROOT = Path(__file__).resolve().parent.parent
 
 ECHO = r'''
 import sys, threading, zenoh, json
-mode, port = sys.argv[1], int(sys.argv[2])
+mode, port, via = sys.argv[1], int(sys.argv[2]), sys.argv[3]
+ep = [f"tcp/127.0.0.1:{port}"]
 if mode == "raw":
-    conf = zenoh.Config.from_json5(json.dumps({"mode": "peer", "listen": {"endpoints": [f"tcp/127.0.0.1:{port}"]},
-        "scouting": {"multicast": {"enabled": False}}}))
+    conf = zenoh.Config.from_json5(json.dumps({"mode": "client", "connect": {"endpoints": ep},
+        "scouting": {"multicast": {"enabled": False}}} if via == "router" else {"mode": "peer",
+        "listen": {"endpoints": ep}, "scouting": {"multicast": {"enabled": False}}}))
     s = zenoh.open(conf)
     pub = s.declare_publisher("bench/pong", express=True, congestion_control=zenoh.CongestionControl.BLOCK)
     sub = s.declare_subscriber("bench/ping", lambda smp: pub.put(smp.payload.to_bytes()))
@@ -37,7 +39,9 @@ else:
     from agent.bus import ZenohBus, ZenohOptions
     from agent.wire import decode_keyed, Dims
     dims = Dims(eta=2, position=2)
-    with ZenohBus(ZenohOptions(mode="peer", listen=(f"tcp/127.0.0.1:{port}",), config_file=None)) as bus:
+    opts = (ZenohOptions(mode="client", connect=tuple(ep)) if via == "router"
+            else ZenohOptions(mode="peer", listen=tuple(ep)))
+    with ZenohBus(opts) as bus:
         def on(k, p):
             decode_keyed(k, p, dims)
             bus.publish("corral/bench/beacon/F2", p.replace(b'"F1"', b'"F2"'))
@@ -54,9 +58,28 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _measure(mode: str, count: int) -> list[float]:
+def _router(port: int) -> subprocess.Popen[str]:
+    """A ``corral router`` on ``port`` of 127.0.0.1, once it accepts connections."""
+    import socket
+
+    proc = subprocess.Popen([sys.executable, "-m", "agent.cli", "router", "--listen",
+                             f"tcp/127.0.0.1:{port}"], cwd=ROOT, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, text=True)
+    deadline = time.monotonic() + 20.0
+    while time.monotonic() < deadline:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+            return proc
+        except OSError:
+            time.sleep(0.05)  # polling for the router's port to open, bounded
+    proc.kill()
+    raise SystemExit("corral router did not listen within 20 s")
+
+
+def _measure(mode: str, count: int, via: str = "peer") -> list[float]:
     port = _free_port()
-    echo = subprocess.Popen([sys.executable, "-c", ECHO, mode, str(port)], cwd=ROOT,
+    router = _router(port) if via == "router" else None
+    echo = subprocess.Popen([sys.executable, "-c", ECHO, mode, str(port), via], cwd=ROOT,
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:
         assert echo.stdout is not None and echo.stdout.readline().strip() == "ready"
@@ -68,7 +91,8 @@ def _measure(mode: str, count: int) -> list[float]:
             import zenoh
 
             conf = zenoh.Config.from_json5(json.dumps({
-                "mode": "peer", "connect": {"endpoints": [f"tcp/127.0.0.1:{port}"]},
+                "mode": "client" if via == "router" else "peer",
+                "connect": {"endpoints": [f"tcp/127.0.0.1:{port}"]},
                 "scouting": {"multicast": {"enabled": False}}}))
             s = zenoh.open(conf)
             try:
@@ -84,7 +108,8 @@ def _measure(mode: str, count: int) -> list[float]:
             from agent.wire import Dims, decode_keyed
 
             dims = Dims(eta=2, position=2)
-            with ZenohBus(ZenohOptions(mode="peer", connect=(f"tcp/127.0.0.1:{port}",))) as bus:
+            mode_: Any = "client" if via == "router" else "peer"
+            with ZenohBus(ZenohOptions(mode=mode_, connect=(f"tcp/127.0.0.1:{port}",))) as bus:
                 def on(k: str, p: bytes) -> None:
                     decode_keyed(k, p, dims)
                     got.set()
@@ -104,6 +129,9 @@ def _measure(mode: str, count: int) -> list[float]:
             echo.stdin.write("\n")
             echo.stdin.flush()
         echo.wait(timeout=10)
+        if router is not None:
+            router.terminate()
+            router.wait(timeout=10)
 
 
 def _beacon_payload() -> bytes:
@@ -123,14 +151,26 @@ def _loop(send: Any, got: threading.Event, samples: list[float], count: int) -> 
             samples.append((time.perf_counter_ns() - t0) / 2e3)  # one way, µs
 
 
-def run(count: int = 3000) -> list[dict[str, Any]]:
+def run(count: int = 3000, repeats: int = 3) -> list[dict[str, Any]]:
+    """p50 and p99 of the one-way latency, raw and Corral, peer to peer and through a
+    ``corral router``: each the median over ``repeats`` runs (the kinds interleaved),
+    with the min and max of the p50s; the ratio is to raw over the same path."""
+    runs: dict[tuple[str, str], list[tuple[float, float]]] = {}
+    for _ in range(repeats):
+        for via in ("peer", "router"):
+            for mode in ("raw", "corral"):
+                xs = sorted(_measure(mode, count, via))
+                runs.setdefault((via, mode), []).append(
+                    (statistics.median(xs), xs[int(0.99 * (len(xs) - 1))]))
     rows = []
-    for mode in ("raw", "corral"):
-        xs = sorted(_measure(mode, count))
-        rows.append({"path": mode, "samples": len(xs), "p50_us": statistics.median(xs),
-                     "p99_us": xs[int(0.99 * (len(xs) - 1))]})
-    rows[1]["ratio_p50"] = rows[1]["p50_us"] / rows[0]["p50_us"]
-    rows[0]["ratio_p50"] = 1.0
+    for (via, mode), rs in runs.items():
+        p50s = [r[0] for r in rs]
+        rows.append({"path": mode, "via": via, "samples": count, "repeats": len(rs),
+                     "p50_us": statistics.median(p50s), "p50_min_us": min(p50s),
+                     "p50_max_us": max(p50s), "p99_us": statistics.median(r[1] for r in rs)})
+    for r in rows:
+        raw = next(x for x in rows if x["via"] == r["via"] and x["path"] == "raw")
+        r["ratio_p50"] = r["p50_us"] / raw["p50_us"]
     return rows
 
 
