@@ -19,6 +19,7 @@ implements them all as nothing.
 from __future__ import annotations
 
 import importlib
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from types import TracebackType
@@ -84,10 +85,10 @@ class Plant(Protocol):
         """Hold input u (m,) over the current period, which then ends."""
         ...
 
-    def await_fresh(self, timeout_s: float) -> bool:
-        """Wait up to ``timeout_s`` for a state newer than the last :meth:`state` gave (a
-        vehicle's next telemetry); whether one came. True at once for a plant that
-        :meth:`apply` steps."""
+    def await_fresh(self, after_ns: int, timeout_s: float) -> int | None:
+        """Wait up to ``timeout_s`` for a state newer than the last :meth:`state` gave that
+        arrived at or after wall time ``after_ns`` (a vehicle's next telemetry): the wall
+        time (ns) it arrived, or None. At once (now) for a plant that :meth:`apply` steps."""
         ...
 
     def prepare(self) -> None:
@@ -160,8 +161,8 @@ class LinearBackend:
     def apply(self, u: Arr) -> None:
         self._plant.step(u)
 
-    def await_fresh(self, timeout_s: float) -> bool:
-        return True
+    def await_fresh(self, after_ns: int, timeout_s: float) -> int | None:
+        return time.time_ns()
 
     def close(self) -> None:
         pass

@@ -54,8 +54,7 @@ from agent.wire import (
     key,
 )
 
-__all__ = ["Inbox", "RunStats", "await_vehicle", "run_clock", "run_follower", "run_leader",
-           "vehicle_period_opens"]
+__all__ = ["Inbox", "RunStats", "VehiclePeriods", "run_clock", "run_follower", "run_leader"]
 
 _log = logging.getLogger("corral.runtime")
 
@@ -388,23 +387,46 @@ def _sleep_until(t_ns: int) -> None:
         time.sleep(left / 1e9)
 
 
-def vehicle_period_opens(due_ns: int, period_ns: int) -> int:
-    """When a vehicle follower's period due at ``due_ns`` may start: half a period early.
+class VehiclePeriods:
+    """When a vehicle follower runs its periods: on its vehicle's positions.
 
-    A vehicle follower runs each period on the vehicle's next position rather than on
-    the clock alone (:func:`await_vehicle`): its telemetry comes at the control rate but
-    at a phase of its own, and a period run at ``due_ns`` would compute its setpoint
-    from a position up to a whole period old. The period runs once a position newer
-    than the last one used has arrived, within half a period either side of ``due_ns``
-    (one arrival per window at the control rate), and at the window's end on the newest
-    position if none has (late or lost telemetry)."""
-    return due_ns - period_ns // 2
+    The autopilot streams LOCAL_POSITION_NED at the control rate but at a phase of its
+    own, so a period run when it is due would compute its setpoint from a position up
+    to a whole period old. Instead each period has a window one period wide, centred
+    where positions are expected, and runs on the first position to arrive in it -- at
+    the latest when it closes, then on the newest it has (late or lost telemetry). One
+    arrives in every window, since they come once a period. Where they arrive relative
+    to the due times, ``phase_ns``, is learnt from each one (a quarter of each error), so
+    that they sit mid-window, away from the edges where jitter would put two in one
+    window and none in the next. The phase is kept within three quarters of a period of
+    due, and moved by a whole period past that (a drifting vehicle clock): that once
+    skips a position or runs one period on an old one. The deadline moves with the
+    phase. ``period_ns`` is the wall period (dt / speed); ``clock`` gives wall ns."""
 
+    def __init__(self, period_ns: int, clock: Callable[[], int] = time.time_ns) -> None:
+        self.period_ns, self.clock = period_ns, clock
+        self.phase_ns = 0
 
-def await_vehicle(plant: Plant, due_ns: int, period_ns: int) -> bool:
-    """Wait, until half a period after ``due_ns``, for the plant's next state; whether it
-    came (see :func:`vehicle_period_opens`)."""
-    return plant.await_fresh(max(0.0, (due_ns + period_ns // 2 - time.time_ns()) / 1e9))
+    def opens(self, due_ns: int) -> int:
+        return due_ns + self.phase_ns - self.period_ns // 2
+
+    def deadline(self, due_ns: int) -> int:
+        """The period's work is late if it ends after this."""
+        return due_ns + self.phase_ns + self.period_ns
+
+    def wait(self, plant: Plant, due_ns: int) -> bool:
+        """Wait, until the window closes, for the first position to arrive in it; whether
+        one did."""
+        opens = self.opens(due_ns)
+        arrived = plant.await_fresh(opens, max(0.0, (opens + self.period_ns - self.clock()) / 1e9))
+        if arrived is None:
+            return False
+        p = self.period_ns
+        error = max(-p // 2, min(p // 2, arrived - due_ns - self.phase_ns))
+        self.phase_ns += error // 4
+        if abs(self.phase_ns) > 3 * p // 4:
+            self.phase_ns -= p if self.phase_ns > 0 else -p
+        return True
 
 
 def _follower_realtime(sc: Scenario, fid: str, gains: Gains, plant: Plant, inbox: Inbox,
@@ -427,9 +449,10 @@ def _follower_realtime(sc: Scenario, fid: str, gains: Gains, plant: Plant, inbox
         _sleep_until(epoch)
         plant.engage()
     engaged_at = time.monotonic()
+    periods = VehiclePeriods(period_ns)
     for k in range(sc.ticks):
         due = epoch + k * period_ns
-        opens = vehicle_period_opens(due, period_ns) if vehicle else due
+        opens = periods.opens(due) if vehicle else due
         if vehicle:  # an operator's command is acted on when it arrives, not next period
             assert emit is not None
             while (left := opens - time.time_ns()) > 0 and inbox.wait(
@@ -437,7 +460,7 @@ def _follower_realtime(sc: Scenario, fid: str, gains: Gains, plant: Plant, inbox
                 _operator_commands(fid, plant, inbox, emit)
         _sleep_until(opens)
         if vehicle:
-            await_vehicle(plant, due, period_ns)
+            periods.wait(plant, due)
         if inbox.clock and any(m.phase == "stop" for m in inbox.clock):
             break
         with inbox.cond:
@@ -474,8 +497,8 @@ def _follower_realtime(sc: Scenario, fid: str, gains: Gains, plant: Plant, inbox
             plant.apply(u)  # a vehicle plant checks u itself: a bad one holds, never sent
         publish(key(swarm, "telemetry", fid), encode(tele))
         stats.ticks += 1
-        if time.time_ns() > due + period_ns:  # the period's work ended after its deadline
-            stats.deadline_misses += 1
+        if time.time_ns() > (periods.deadline(due) if vehicle else due + period_ns):
+            stats.deadline_misses += 1  # the period's work ended after its deadline
     plant.finish()  # a vehicle lands before the follower says done, so that is recorded
     publish(key(swarm, "ack", fid), encode(Ack(fid, stats.ticks, core.seq, "done", 0,
                                                stats.deadline_misses)))

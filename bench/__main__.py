@@ -1,10 +1,25 @@
 """Run the benchmarks, print a table per section, write bench/results.json.
 
-Sections: engine (corral sim agent-steps/s and speed over real time, 10..10,000
-followers), lockstep (ticks/s of the paper scenario as a 7-process swarm), realtime
-(deadline misses of a realtime swarm), communication and convergence (the paper
-scenario's summary numbers across coupling laws, triggers, hold models, switching).
-Each timing is a median over repeats, with min and max.
+``python -m bench [--quick] [SECTION ...]`` (``make bench``: all of them, about 7 minutes
+on two cores; ``--quick``: about a minute). Sections:
+
+* costs -- what one wake-up and one Zenoh message cost on this machine (the floor);
+* latency -- beacon one-way latency, raw zenoh-python against Corral's bus, peer to peer
+  and through ``corral router``;
+* realtime_capacity -- agent processes at 100 Hz: deadline misses, CPU and memory per
+  agent, beside a bare 100 Hz sleep loop (the machine's own misses);
+* engine -- ``corral sim``'s engine, agent-steps per second, 10 to 10,000 followers;
+* paper -- the paper scenario across triggers, hold models, coupling laws and switching:
+  broadcasts, containment error, settle times, IAE;
+* lockstep -- the paper scenario as a 7-process lockstep swarm against ``corral sim``,
+  and generated swarms of 8 to 64 agent processes;
+* realtime -- the paper scenario as a realtime swarm;
+* mavlink -- vehicles through the bridge at 50 Hz (``bench/bench_mavlink.py``);
+* sessions -- recorder throughput, replay and ``--verify`` speed
+  (``bench/bench_sessions.py``).
+
+Each timing is a median over repeats, with min and max where repeated; each section's
+wall time is printed and kept in results.json.
 """
 
 from __future__ import annotations
@@ -118,10 +133,14 @@ def _swarm_run(path: Path, overrides: list[str], clock: str = "lockstep",
     sc = load_scenario(path, overrides)
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / "out"
-        with ProcSampler(str(out)) as procs:
-            t0 = time.perf_counter()
-            res = run_swarm(sc, str(path), overrides, out, clock=clock)
-            wall = time.perf_counter() - t0
+        bare = _BareLoop() if clock == "realtime" else None
+        try:
+            with ProcSampler(str(out)) as procs:
+                t0 = time.perf_counter()
+                res = run_swarm(sc, str(path), overrides, out, clock=clock)
+                wall = time.perf_counter() - t0
+        finally:
+            beside = bare.stop() if bare is not None else None
         ticks, run_s = _clock_run(out)
         row: dict[str, Any] = {"ticks": ticks, "run_s": run_s, "wall_incl_startup_s": wall}
         if clock == "lockstep":
@@ -131,8 +150,10 @@ def _swarm_run(path: Path, overrides: list[str], clock: str = "lockstep",
             s = summarize(res.session)
             periods = s["ticks"] * len(sc.followers)
             misses = sum(s["deadline_misses"].values())
+            assert beside is not None
             row |= {"follower_periods": periods, "deadline_misses": misses,
                     "miss_rate": misses / max(1, periods),
+                    "bare_loop_miss_rate": beside["miss_rate"],
                     "containment_error_final": s["containment_error_final"]}
         row |= procs.summary(run_s, startup_cpu_s)
     return row
@@ -212,31 +233,47 @@ def bench_latency(quick: bool) -> list[dict[str, Any]]:
 
 
 _BARE_LOOP = """
-import json, sys, time
+import sys, time
 from agent.runtime import _sleep_until
 period, n = 10_000_000, int(sys.argv[1])
-epoch, late = time.time_ns() + 100_000_000, []
+epoch = time.time_ns() + 100_000_000
 for k in range(n):
     _sleep_until(epoch + k * period)
-    late.append(time.time_ns() - (epoch + k * period))
-print(json.dumps(late))
+    print(time.time_ns() - (epoch + k * period), flush=True)
 """
 
 
-def _bare_loop(seconds: float) -> dict[str, Any]:
-    """The machine's own floor: one process that only sleeps to each 100 Hz period (as
-    an agent does) and notes how late it woke; a wake-up more than a period late is the
-    deadline miss no agent could avoid."""
-    import subprocess
-
-    n = round(seconds * 100)
-    out = subprocess.run([sys.executable, "-c", _BARE_LOOP, str(n)], capture_output=True,
-                         text=True, check=True, timeout=seconds + 30, cwd=ROOT)
-    late = sorted(json.loads(out.stdout))
+def _lateness(late_ns: list[int]) -> dict[str, Any]:
+    late = sorted(late_ns)
     misses = sum(1 for x in late if x > 10_000_000)
-    return {"agents": 0, "rate_hz": 100, "follower_periods": n, "deadline_misses": misses,
-            "miss_rate": misses / n, "late_p99_ms": late[int(0.99 * (n - 1))] / 1e6,
-            "late_max_ms": late[-1] / 1e6}
+    return {"periods": len(late), "misses": misses, "miss_rate": misses / max(1, len(late)),
+            "late_p99_ms": late[int(0.99 * (len(late) - 1))] / 1e6 if late else None}
+
+
+class _BareLoop:
+    """The machine's own floor, beside a run: a process that only sleeps to each 100 Hz
+    period (as an agent does) and notes how late it woke. A wake-up more than a period
+    late is a deadline miss no agent could have avoided."""
+
+    def __init__(self, max_s: float = 300.0) -> None:
+        import subprocess
+
+        self.proc = subprocess.Popen([sys.executable, "-c", _BARE_LOOP, str(round(max_s * 100))],
+                                     stdout=subprocess.PIPE, text=True, cwd=ROOT)
+
+    def stop(self) -> dict[str, Any]:
+        self.proc.terminate()
+        out, _ = self.proc.communicate(timeout=30)
+        return _lateness([int(x) for x in out.split("\n")[:-1]])  # whole lines only
+
+
+def _bare_loop(seconds: float) -> dict[str, Any]:
+    loop = _BareLoop(seconds)
+    loop.proc.wait(timeout=seconds + 30)
+    f = loop.stop()
+    return {"agents": 0, "rate_hz": 100, "follower_periods": f["periods"],
+            "deadline_misses": f["misses"], "miss_rate": f["miss_rate"],
+            "late_p99_ms": f["late_p99_ms"]}
 
 
 def bench_realtime_capacity(quick: bool) -> list[dict[str, Any]]:
@@ -262,6 +299,12 @@ def bench_mavlink(quick: bool) -> list[dict[str, Any]]:
     return run(quick)
 
 
+def bench_costs(quick: bool) -> list[dict[str, Any]]:
+    from bench.bench_costs import run
+
+    return run(quick)
+
+
 def bench_sessions(quick: bool) -> list[dict[str, Any]]:
     from bench.bench_sessions import run
 
@@ -269,6 +312,7 @@ def bench_sessions(quick: bool) -> list[dict[str, Any]]:
 
 
 SECTIONS: dict[str, Callable[[bool], list[dict[str, Any]]]] = {
+    "costs": bench_costs,
     "latency": bench_latency,
     "realtime_capacity": bench_realtime_capacity,
     "engine": bench_engine,
@@ -280,13 +324,15 @@ SECTIONS: dict[str, Callable[[bool], list[dict[str, Any]]]] = {
 }
 
 #: the columns printed where a section's rows carry more (all of them go to results.json)
-_RT = ("agents", "rate_hz", "follower_periods", "deadline_misses", "miss_rate", "late_p99_ms",
+_RT = ("agents", "rate_hz", "follower_periods", "deadline_misses", "miss_rate",
+       "bare_loop_miss_rate", "late_p99_ms",
        "agent_cpu_pct_median", "agent_cpu_pct_max", "agent_rss_mib_median", "wall_incl_startup_s")
 COLUMNS: dict[str, tuple[str, ...]] = {
     "realtime": (*_RT, "containment_error_final"),
     "realtime_capacity": _RT,
     "mavlink": ("vehicles", "host", "loop", "telemetry_hz_min", "setpoint_hz_min", "miss_rate",
-                "latency_p50_ms", "latency_p99_ms", "latency_max_ms", "bridge_cpu_pct",
+                "latency_p50_ms", "latency_p99_ms", "latency_max_ms", "fresh_p99_ms",
+                "stale_pct", "bridge_cpu_pct",
                 "sim_cpu_pct", "load1", "sustained"),
 }
 

@@ -17,7 +17,7 @@ fresh LOCAL_POSITION_NED (it waits on the link's condition variable): the bridge
 latency. ``loop="runtime"`` runs as ``agent.runtime`` runs a vehicle follower: on a 50 Hz
 wall clock, each period opening half a period before it is due and running on the first
 LOCAL_POSITION_NED newer than the last one used (at most half a period after it is due;
-``agent.runtime.vehicle_period_opens``). Sleeping until the period is due and reading
+``agent.runtime.VehiclePeriods``, which centres the window on where positions arrive). Sleeping until the period is due and reading
 whatever is newest -- how the runtime ran before -- puts the phase between the vehicle's
 clock and the follower's, up to a whole period, into the latency.
 
@@ -177,7 +177,7 @@ def _fly(plant: MavlinkPlant, loop: str, t0_ns: int, end_ns: int) -> dict[str, A
     window ``[t0_ns, end_ns)``. Runs on the calling thread; bounded by ``end_ns``."""
     import numpy as np
 
-    from agent.runtime import _sleep_until, await_vehicle, vehicle_period_opens
+    from agent.runtime import VehiclePeriods, _sleep_until
 
     link = plant.link
     probe = _probe(link)
@@ -186,10 +186,11 @@ def _fly(plant: MavlinkPlant, loop: str, t0_ns: int, end_ns: int) -> dict[str, A
     x = plant.state()
     centre, radius, omega, gain = x[:2].copy(), 1.5, 0.5, 0.8
     start_ns = time.time_ns()
-    lat: list[tuple[int, int, int, int]] = []  # (rx, handoff, compute, total) ns
+    lat: list[tuple[int, int, int, int, int]] = []  # (rx, handoff, compute, total) ns, fresh
     last_n = fresh = 0
     sent0: int | None = None
     k = 0
+    periods = VehiclePeriods(PERIOD_NS)
     while (now := time.time_ns()) < end_ns:
         if loop == "telemetry":
             def newer(v: Any, after: int = last_n) -> bool:
@@ -200,8 +201,8 @@ def _fly(plant: MavlinkPlant, loop: str, t0_ns: int, end_ns: int) -> dict[str, A
         else:  # as agent.runtime._follower_realtime runs a vehicle follower's period
             k += 1
             due = start_ns + k * PERIOD_NS
-            _sleep_until(vehicle_period_opens(due, PERIOD_NS))
-            await_vehicle(plant, due, PERIOD_NS)
+            _sleep_until(periods.opens(due))
+            periods.wait(plant, due)
         if sent0 is None and time.time_ns() >= t0_ns:
             sent0 = probe.setpoints
         x = plant.state()
@@ -217,7 +218,8 @@ def _fly(plant: MavlinkPlant, loop: str, t0_ns: int, end_ns: int) -> dict[str, A
             continue  # not engaged any more (held): nothing sent
         written = probe.written_ns
         if arrival >= t0_ns and written < end_ns:
-            lat.append((recv - arrival, read - recv, written - read, written - arrival))
+            lat.append((recv - arrival, read - recv, written - read, written - arrival,
+                        int(n != last_n)))
             fresh += n != last_n
         last_n = n
     with link.cond:
@@ -455,6 +457,7 @@ def _row(vehicles: int, host: str, loop: str, window_s: float, results: list[dic
         return _pct(sorted(s[i] for s in lat), q) / 1e6
 
     p99 = ms(3, 0.99)
+    on_fresh = sorted(s[3] for s in lat if s[4])
     sustained = (min(tele) >= SUSTAINED_FRACTION * RATE_HZ
                  and min(sent) >= SUSTAINED_FRACTION * RATE_HZ and p99 <= TARGET_P99_MS)
     missed = sum(max(0, periods - r["fresh"]) for r in results)
@@ -465,6 +468,8 @@ def _row(vehicles: int, host: str, loop: str, window_s: float, results: list[dic
         "setpoint_hz": sum(sent) / len(sent), "setpoint_hz_min": min(sent),
         "missed_periods": missed, "miss_rate": missed / (periods * vehicles),
         "latency_p50_ms": ms(3, 0.5), "latency_p99_ms": p99, "latency_max_ms": ms(3, 1.0),
+        "fresh_p99_ms": _pct(on_fresh, 0.99) / 1e6 if on_fresh else None,
+        "stale_pct": 100.0 * (1 - len(on_fresh) / max(1, len(lat))),
         "rx_p99_ms": ms(0, 0.99), "handoff_p99_ms": ms(1, 0.99), "compute_p99_ms": ms(2, 0.99),
         "telemetry_gap_max_ms": max(r["gap_max_ns"] for r in results) / 1e6,
         "coalesced_pct": 100.0 * sum(r["coalesced"] for r in results)

@@ -537,10 +537,16 @@ class MavlinkPlant:
             pos, vel = self._position()
         return self.map.x(pos, vel)
 
-    def await_fresh(self, timeout_s: float) -> bool:
-        """Wait up to ``timeout_s`` for a LOCAL_POSITION_NED newer than :meth:`state`'s."""
+    def await_fresh(self, after_ns: int, timeout_s: float) -> int | None:
+        """Wait up to ``timeout_s`` for a LOCAL_POSITION_NED newer than :meth:`state`'s,
+        arrived at or after wall time ``after_ns``; the wall time (ns) it arrived, or None."""
         seen = self._read_locals
-        return self.link.wait(lambda vw: vw.locals > seen, timeout_s)
+        to_wall = time.time_ns() - time.monotonic() * 1e9  # arrival stamps are monotonic
+        after = (after_ns - to_wall) / 1e9
+        if not self.link.wait(lambda vw: vw.locals > seen and vw.local_wall >= after, timeout_s):
+            return None
+        with self.link.cond:
+            return round(self.link.view.local_wall * 1e9 + to_wall)
 
     def apply(self, u: Arr) -> None:
         """Send ``u`` as this period's setpoint (ENGAGED only; otherwise nothing is sent).

@@ -185,19 +185,23 @@ def test_geofence_stops_the_vehicle_at_the_fence() -> None:
 
 def test_await_fresh_is_the_next_position_and_only_that() -> None:
     """A vehicle follower's period runs on the next LOCAL_POSITION_NED (agent.runtime,
-    vehicle_period_opens): await_fresh is true once one newer than state()'s has come,
-    and not while the vehicle says nothing."""
+    VehiclePeriods): await_fresh gives its arrival once one newer than state()'s has
+    come, and nothing while the vehicle says nothing."""
     with engaged() as r:
         r.plant.state()
         read = r.plant.link.view.locals
-        assert r.plant.await_fresh(WAIT_S)
+        before = time.time_ns()
+        arrived = r.plant.await_fresh(before, WAIT_S)
+        assert arrived is not None and before - 1_000_000 <= arrived <= time.time_ns()
         assert r.plant.link.view.locals > read
-        assert r.plant.await_fresh(0.0)  # still newer than what state() gave: at once
+        again = r.plant.await_fresh(before, 0.0)  # still newer than what state() gave: at once
+        assert again is not None and again >= arrived - 1_000_000  # (clock conversion)
+        assert r.plant.await_fresh(time.time_ns() + 10**9, 0.1) is None  # none arrives then
         r.tap.mute.set()
         r.plant.state()
-        r.plant.await_fresh(0.3)  # one already past the tap when muted may still land
+        r.plant.await_fresh(0, 0.3)  # one already past the tap when muted may still land
         r.plant.state()
-        assert not r.plant.await_fresh(0.3)  # (state() raises after 1 s of silence)
+        assert r.plant.await_fresh(0, 0.3) is None  # (state() raises after 1 s of silence)
 
 
 def test_telemetry_silence_stops_commanding_and_raises() -> None:
