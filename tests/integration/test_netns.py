@@ -160,9 +160,13 @@ def _longest_silence_s(run: Run, sender: str) -> float:
 
 def test_twenty_percent_loss_on_one_host(swarm: Swarm) -> None:
     swarm.start(probe_host="v2")  # the probe listens from the lossy host
+    swarm.run()
+    # the loss starts with the run, once every agent is connected: at 20 % a Zenoh
+    # handshake can outlast the client's 5 s connect timeout, after which a client exits
+    # (docs/deploy.md) -- the start-up is not what this test is about
+    swarm.procs.wait_line("probe", r"probe: F1 tick \d+ ", 60)
     swarm.hosts.loss("v2", 20)
     assert "numgen random mod 100 < 20" in swarm.hosts.ruleset("v2")
-    swarm.run()
     run = swarm.finish()
     _report("20% loss on v2", run)
     # containment by hull distance; the error against W v grows with the delays (TCP
