@@ -2,9 +2,11 @@
 
 A recorder killed with SIGKILL leaves a file without its summary section and footer,
 often ending in the middle of a chunk; the mcap package's default (indexed) reader
-refuses it. :class:`RawScan` reads any MCAP file linearly with the package's stream
-reader, keeps every record of every chunk whose CRC checks, skips a damaged chunk,
-and stops at the first record that cannot be parsed (a cut-off file ends in one).
+refuses it. :class:`RawScan` reads any MCAP file linearly, record by record (one read
+per record, message indexes skipped, chunks sliced rather than read field by field: it
+gives what the package's ``StreamReader`` gives, several times faster), keeps every
+record of every chunk whose CRC checks, skips a damaged chunk, and stops at the first
+record that cannot be parsed (a cut-off file ends in one).
 :func:`recover` writes what survived to a new, complete file: the same metadata,
 schemas, channels and messages in the same order.
 
@@ -18,6 +20,7 @@ from __future__ import annotations
 import io
 import os
 import struct
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,7 +32,7 @@ from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader, get_chunk_data_stream
+from mcap.stream_reader import get_chunk_data_stream
 from mcap.writer import CompressionType, Writer
 
 from agent.errors import SessionError
@@ -54,7 +57,74 @@ _DAMAGE: Final = (
 )
 
 
+_CHUNK_HEAD: Final = struct.Struct("<QQQI")  # start, end, uncompressed size and CRC
 _MESSAGE_HEAD: Final = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+#: the records a scan reads at the top level (message indexes and the summary's indexes
+#: are skipped unparsed); each class reads itself from a stream of its body
+_TOP: Final[dict[int, Any]] = {Opcode.HEADER: Header, Opcode.FOOTER: Footer,
+                               Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel,
+                               Opcode.DATA_END: DataEnd, Opcode.METADATA: Metadata}
+
+
+def _message(data: bytes, at: int, length: int) -> Message:
+    """The message record of ``length`` bytes whose body starts at ``data[at]``."""
+    if length < _MESSAGE_HEAD.size:
+        raise McapError(f"message record of {length} bytes")
+    channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, at)
+    return Message(channel_id=channel_id, sequence=sequence, log_time=log_time,
+                   publish_time=publish_time, data=data[at + _MESSAGE_HEAD.size:at + length])
+
+
+def _file_records(stream: IO[bytes], size: int) -> Iterator[Any]:
+    """The top-level records of an MCAP file, in order, to the footer and the closing
+    magic, with the data section's CRC checked at DataEnd -- what the ``mcap`` package's
+    ``StreamReader(emit_chunks=True, validate_crcs=True)`` gives, read with one call per
+    record rather than one per field, and message indexes skipped unparsed (a replay
+    spent a fifth of its time parsing them). Raises ``_DAMAGE`` errors where the file is
+    cut or damaged."""
+    magic = stream.read(len(_MAGIC))
+    if magic != _MAGIC:
+        raise McapError("no MCAP magic")
+    crc = zlib.crc32(magic)
+    in_data = True
+    while True:
+        head = stream.read(_RECORD_HEAD.size)
+        if len(head) < _RECORD_HEAD.size:
+            raise EOFError("the file ends inside a record header")
+        opcode, length = _RECORD_HEAD.unpack(head)
+        if length > size:
+            raise McapError(f"record of {length} bytes in a file of {size}")
+        body = stream.read(length)
+        if len(body) < length:
+            raise EOFError(f"the file ends inside a record of {length} bytes")
+        if opcode == Opcode.DATA_END:
+            (expected,) = struct.unpack_from("<I", body)
+            if expected and expected != crc:
+                raise McapError(f"data section CRC {crc:#x}, expected {expected:#x}")
+            in_data = False
+        elif in_data:
+            crc = zlib.crc32(body, zlib.crc32(head, crc))
+        if opcode == Opcode.CHUNK:
+            start, end, raw_size, raw_crc = _CHUNK_HEAD.unpack_from(body)
+            i = _CHUNK_HEAD.size
+            (n,) = struct.unpack_from("<I", body, i)
+            compression = body[i + 4:i + 4 + n].decode()
+            (m,) = struct.unpack_from("<Q", body, i + 4 + n)
+            data = body[i + 12 + n:i + 12 + n + m]
+            if len(data) < m:
+                raise McapError("chunk records run past the chunk")
+            yield Chunk(message_start_time=start, message_end_time=end,
+                        uncompressed_size=raw_size, uncompressed_crc=raw_crc,
+                        compression=compression, data=data)
+        elif opcode == Opcode.MESSAGE:  # outside a chunk (other writers)
+            yield _message(body, 0, length)
+        elif opcode in _TOP:
+            record = _TOP[opcode].read(ReadDataStream(io.BytesIO(body)))
+            yield record
+            if opcode == Opcode.FOOTER:
+                if stream.read(len(_MAGIC)) != _MAGIC:
+                    raise McapError("no MCAP magic after the footer")
+                return
 _RECORD_HEAD: Final = struct.Struct("<BQ")  # opcode, length
 
 
@@ -73,12 +143,7 @@ def _chunk_records(chunk: Chunk) -> list[Any]:
         if end > size:
             raise McapError(f"record of {length} bytes runs past the end of its chunk")
         if opcode == Opcode.MESSAGE:
-            if length < _MESSAGE_HEAD.size:
-                raise McapError(f"message record of {length} bytes")
-            channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, body)
-            out.append(Message(channel_id=channel_id, sequence=sequence, log_time=log_time,
-                               publish_time=publish_time,
-                               data=data[body + _MESSAGE_HEAD.size:end]))
+            out.append(_message(data, body, length))
         elif opcode in (Opcode.CHANNEL, Opcode.SCHEMA):
             record = ReadDataStream(io.BytesIO(data[body:end]))
             out.append(Channel.read(record) if opcode == Opcode.CHANNEL else Schema.read(record))
@@ -195,12 +260,10 @@ class RawScan:
         if stream.read(len(_MAGIC)) != _MAGIC:
             raise SessionError(f"{self.path}: not an MCAP file (expected the MCAP magic at "
                                f"its start)")
-        stream.seek(0)
         schemas: dict[int, RawSchema] = {}
         channels: dict[int, RawChannel] = {}
-        records: Iterator[Any] = StreamReader(
-            stream, emit_chunks=True, validate_crcs=True, record_size_limit=max(st.size_bytes, 1)
-        ).records
+        stream.seek(0)
+        records = _file_records(stream, st.size_bytes)
         in_data = True  # after DataEnd come the summary's repeated schemas and channels
         while True:
             try:

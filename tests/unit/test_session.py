@@ -311,3 +311,56 @@ def test_chunk_records_are_the_mcap_librarys(tmp_path: Path) -> None:
                                 uncompressed_size=len(raw) - 5, uncompressed_crc=0)
     with pytest.raises(McapError, match="past the end"):
         _chunk_records(short)
+
+
+def test_file_records_are_the_mcap_librarys(tmp_path: Path) -> None:
+    """bridge.recover reads a file's top-level records itself (one read per record): the
+    same records as mcap's StreamReader, message and summary indexes aside; a file cut
+    anywhere, or one byte changed, raises rather than reading on."""
+    import dataclasses
+
+    from mcap.exceptions import McapError
+    from mcap.records import (
+        AttachmentIndex,
+        Chunk,
+        ChunkIndex,
+        MessageIndex,
+        MetadataIndex,
+        Statistics,
+        SummaryOffset,
+    )
+    from mcap.stream_reader import StreamReader
+
+    from bridge.recover import _file_records
+
+    path = tmp_path / "s.mcap"
+    with SessionWriter(path, metadata=META, chunk_size=2048) as w:
+        for i in range(300):
+            rec = RECORDS[i % len(RECORDS)]
+            w.write(f"corral/s1/{rec.kind}/x", rec.kind, i, wire.encode(rec))
+    raw = path.read_bytes()
+    with path.open("rb") as f:
+        theirs = [r for r in StreamReader(f, emit_chunks=True, validate_crcs=True).records
+                  if not isinstance(r, MessageIndex | ChunkIndex | Statistics | SummaryOffset
+                                    | MetadataIndex | AttachmentIndex)]
+    with path.open("rb") as f:
+        ours = list(_file_records(f, len(raw)))
+    assert [type(r).__name__ for r in ours] == [type(r).__name__ for r in theirs]
+    assert "Chunk" in {type(r).__name__ for r in ours}
+    for a, b in zip(ours, theirs, strict=True):
+        assert dataclasses.asdict(a) == dataclasses.asdict(b)
+    import io
+
+    for cut in (len(raw) - 1, len(raw) - 9, len(raw) // 2, 20):
+        with pytest.raises((McapError, EOFError)):
+            list(_file_records(io.BytesIO(raw[:cut]), cut))
+    from bridge.recover import _chunk_records
+
+    chunk = next(r for r in theirs if isinstance(r, Chunk))
+    at = raw.index(chunk.data) + len(chunk.data) // 2
+    flipped = bytearray(raw)
+    flipped[at] ^= 0x40  # inside a chunk's compressed records: its CRC (or zstd) fails
+    with pytest.raises((McapError, EOFError, ValueError)):
+        for r in _file_records(io.BytesIO(bytes(flipped)), len(raw)):
+            if type(r).__name__ == "Chunk":
+                _chunk_records(r)
