@@ -135,7 +135,8 @@ class ZenohBus:
     full: a lockstep run needs every beacon and ack. They are not ``express``: Zenoh
     sends a lone message at once either way (same round trip, measured), and batches
     what queues up while its transmit thread is busy -- an agent's telemetry, beacon and
-    ack of one period -- which costs about 1.3 us of CPU a message instead of 16.
+    ack of one period -- which costs about 1 us of CPU a message instead of 15
+    (``python -m bench costs``).
     With records of a few hundred bytes the queue does not fill on loopback; where it
     does, ``publish`` waits, and Zenoh closes a link blocked for longer than
     ``transport/link/tx/queue/congestion_control/block/wait_before_close`` (5 s).
