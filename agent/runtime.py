@@ -401,7 +401,9 @@ class VehiclePeriods:
     window and none in the next. The phase is kept within three quarters of a period of
     due, and moved by a whole period past that (a drifting vehicle clock): that once
     skips a position or runs one period on an old one. The deadline moves with the
-    phase. ``period_ns`` is the wall period (dt / speed); ``clock`` gives wall ns."""
+    phase. A control rate above the telemetry's (the bridge asks for at most 50 Hz) leaves
+    windows without a position: those periods run when their window closes, on the
+    newest. ``period_ns`` is the wall period (dt / speed); ``clock`` gives wall ns."""
 
     def __init__(self, period_ns: int, clock: Callable[[], int] = time.time_ns) -> None:
         self.period_ns, self.clock = period_ns, clock
