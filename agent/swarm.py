@@ -34,7 +34,15 @@ from agent.errors import CorralError, WireError
 from agent.scenario import Scenario
 from agent.wire import Beacon, ClockTick, Telemetry, decode, decode_keyed, key
 
-__all__ = ["Child", "MAVLINK_SIM", "SwarmProcesses", "SwarmResult", "hub_configs", "run_swarm"]  # noqa: RUF022
+__all__ = [
+    "MAVLINK_SIM",
+    "Child",
+    "SwarmProcesses",
+    "SwarmResult",
+    "free_port",
+    "hub_configs",
+    "run_swarm",
+]
 
 STOP_TIMEOUT_S = 10.0
 #: the plant "URI" that asks for a simulated vehicle: one per such follower, in one
@@ -76,7 +84,8 @@ class SwarmResult:
     exit_codes: dict[str, int] = field(default_factory=dict)
 
 
-def _free_port() -> int:
+def free_port() -> int:
+    """A TCP port of 127.0.0.1 free just now (for a hub, a vehicle, a test router)."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
@@ -104,7 +113,7 @@ class SwarmProcesses:
         self.sc, self.out = sc, out
         self.logs = out / "logs"
         self.logs.mkdir(parents=True, exist_ok=True)
-        self.hub_cfg, self.client_cfg = hub_configs(out, _free_port())
+        self.hub_cfg, self.client_cfg = hub_configs(out, free_port())
         self.session = out / "session.mcap"
         common = [scenario_path, *[a for o in overrides for a in ("--set", o)],
                   "--clock", clock, "--config", str(self.client_cfg)]
@@ -115,7 +124,7 @@ class SwarmProcesses:
         plants = dict(plants or {})
         sims = [f.id for f in sc.followers if plants.get(f.id) == MAVLINK_SIM]
         if sims:  # started first; their followers retry connecting until they listen
-            ports = {fid: _free_port() for fid in sims}
+            ports = {fid: free_port() for fid in sims}
             argv["vehicles"] = [sys.executable, "-m", "bridge._mavlink_sims", scenario_path,
                                 *[a for o in overrides for a in ("--set", o)],
                                 *[a for fid in sims for a in ("--port", f"{fid}={ports[fid]}")],

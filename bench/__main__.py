@@ -25,6 +25,7 @@ wall time is printed and kept in results.json.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import platform
 import statistics
@@ -110,15 +111,16 @@ def _clock_run(out: Path) -> tuple[int, float]:
     return int(words[1]), float(words[4])
 
 
-#: CPU seconds an agent process spends on start-up, synthesis and joining (median agent
-#: of a 20-period paper swarm); taken off each agent's CPU to get its CPU while running
-_startup_cpu_s: list[float] = []
+@functools.cache
+def _short_run() -> dict[str, Any]:
+    """A 20-period paper swarm, run once per bench: the CPU of start-up, hello and stop."""
+    return _swarm_run(PAPER, ["duration_s=0.2"])
 
 
 def _agent_startup_cpu() -> float:
-    if not _startup_cpu_s:
-        _startup_cpu_s.append(_swarm_run(PAPER, ["duration_s=0.2"])["agent_cpu_s_median"])
-    return _startup_cpu_s[0]
+    """CPU seconds an agent process spends on start-up, synthesis and joining (the median
+    agent of :func:`_short_run`); taken off each agent's CPU to get its CPU while running."""
+    return float(_short_run()["agent_cpu_s_median"])
 
 
 def _swarm_run(path: Path, overrides: list[str], clock: str = "lockstep",
@@ -186,10 +188,7 @@ def bench_lockstep(quick: bool) -> list[dict[str, Any]]:
 
     rows = []
     sim_x = 15.0 / _timed(_recorded_sim, 1 if quick else 3)[0]
-    # a 20-period run: the CPU of start-up, hello and stop, taken off the others
-    short = _swarm_run(PAPER, ["duration_s=0.2"])
-    startup = short["agent_cpu_s_median"]
-    _startup_cpu_s[:] = [startup]
+    short, startup = _short_run(), _agent_startup_cpu()  # taken off the runs below
     runs = [_swarm_run(PAPER, [], startup_cpu_s=startup) for _ in range(1 if quick else 3)]
     cpu_tick_ms = statistics.median(
         1e3 * (r["cpu_s_total"] - short["cpu_s_total"]) / (r["ticks"] - short["ticks"]) for r in runs)
@@ -244,10 +243,12 @@ for k in range(n):
 
 
 def _lateness(late_ns: list[int]) -> dict[str, Any]:
+    from bench._procs import pct
+
     late = sorted(late_ns)
     misses = sum(1 for x in late if x > 10_000_000)
     return {"periods": len(late), "misses": misses, "miss_rate": misses / max(1, len(late)),
-            "late_p99_ms": late[int(0.99 * (len(late) - 1))] / 1e6 if late else None}
+            "late_p99_ms": pct(late, 0.99) / 1e6 if late else None}
 
 
 class _BareLoop:

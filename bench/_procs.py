@@ -1,4 +1,6 @@
-"""CPU and memory of a swarm's processes, sampled from /proc while it runs.
+"""Measuring helpers of the bench modules: a process's CPU (:func:`cpu_s`), percentiles
+(:func:`pct`), and the CPU and memory of a swarm's processes sampled from /proc while
+it runs (:class:`ProcSampler`).
 
 A swarm's children all carry its output directory on their command line (the Zenoh
 configuration path), which is how :class:`ProcSampler` finds them. Every 0.2 s it reads
@@ -12,6 +14,7 @@ import os
 import re
 import statistics
 import threading
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -19,6 +22,21 @@ from typing import Any, Self
 
 _TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
 _PAGE = os.sysconf("SC_PAGE_SIZE")
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds process ``pid`` (all its threads) has used so far."""
+    return _stat_cpu_s((Path("/proc") / str(pid) / "stat").read_text())
+
+
+def _stat_cpu_s(stat: str) -> float:
+    fields = stat.rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) * _TICK_S
+
+
+def pct(sorted_xs: Sequence[float], q: float) -> float:
+    """The ``q`` quantile (0..1) of ascending ``sorted_xs``, by rank; NaN if empty."""
+    return sorted_xs[int(q * (len(sorted_xs) - 1))] if sorted_xs else float("nan")
 
 
 @dataclass
@@ -62,12 +80,12 @@ class ProcSampler:
                 cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
                 if self.marker not in cmd:
                     continue
-                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+                cpu = _stat_cpu_s((entry / "stat").read_text())
                 rss = int((entry / "statm").read_text().split()[1]) * _PAGE
             except (OSError, IndexError, ValueError):
                 continue  # gone meanwhile
             p = self.procs.setdefault(int(entry.name), _Proc(_role(cmd)))
-            p.cpu_s = (int(fields[11]) + int(fields[12])) * _TICK_S
+            p.cpu_s = cpu
             p.rss_max = max(p.rss_max, rss)
 
     def summary(self, run_s: float, startup_cpu_s: float = 0.0) -> dict[str, Any]:

@@ -64,13 +64,11 @@ def wake_up(n: int) -> dict[str, Any]:
 
 
 def zenoh_put(n: int, paced: bool, express: bool) -> dict[str, Any]:
-    import socket
-
     import zenoh
 
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        port = int(sock.getsockname()[1])
+    from agent.swarm import free_port
+
+    port = free_port()
     sub = subprocess.Popen([sys.executable, "-c", _SUBSCRIBER, str(port), str(n)], cwd=ROOT,
                            stdout=subprocess.PIPE, text=True)
     try:

@@ -21,6 +21,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+from agent.swarm import free_port
+from bench._procs import pct
+
 ROOT = Path(__file__).resolve().parent.parent
 
 ECHO = r'''
@@ -50,14 +53,6 @@ else:
 '''
 
 
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _router(port: int) -> subprocess.Popen[str]:
     """A ``corral router`` on ``port`` of 127.0.0.1, once it accepts connections."""
     import socket
@@ -77,7 +72,7 @@ def _router(port: int) -> subprocess.Popen[str]:
 
 
 def _measure(mode: str, count: int, via: str = "peer") -> list[float]:
-    port = _free_port()
+    port = free_port()
     router = _router(port) if via == "router" else None
     echo = subprocess.Popen([sys.executable, "-c", ECHO, mode, str(port), via], cwd=ROOT,
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
@@ -161,7 +156,7 @@ def run(count: int = 3000, repeats: int = 3) -> list[dict[str, Any]]:
             for mode in ("raw", "corral"):
                 xs = sorted(_measure(mode, count, via))
                 runs.setdefault((via, mode), []).append(
-                    (statistics.median(xs), xs[int(0.99 * (len(xs) - 1))]))
+                    (statistics.median(xs), pct(xs, 0.99)))
     rows = []
     for (via, mode), rs in runs.items():
         p50s = [r[0] for r in rs]

@@ -61,6 +61,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
+from bench._procs import cpu_s, pct
+
 if TYPE_CHECKING:
     from bridge.mavlink import MavlinkPlant
 
@@ -359,21 +361,6 @@ class _Child:
                     stream.close()
 
 
-def _cpu_s(pid: int) -> float:
-    """User + system CPU seconds of process ``pid`` (all its threads) so far."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
-def _sleep_until_ns(t_ns: int) -> None:
-    while (left := t_ns - time.time_ns()) > 0:
-        time.sleep(left / 1e9)
-
-
-def _pct(xs: Sequence[float], q: float) -> float:
-    return xs[int(q * (len(xs) - 1))] if xs else float("nan")
-
-
 @contextlib.contextmanager
 def _children() -> Iterator[list[_Child]]:
     """Children started into the list are stopped on leaving: all but the first (the
@@ -403,6 +390,8 @@ def measure(vehicles: int, window_s: float, host: str = "processes",
             loop: str = "telemetry") -> dict[str, Any]:
     """One row: ``vehicles`` simulated vehicles through the bridge for ``window_s`` wall
     seconds. Blocks for about ``window_s`` + 15 s; every child is gone on return."""
+    from agent.runtime import _sleep_until
+
     load1 = os.getloadavg()[0]
     started = time.monotonic()
     with _children() as kids:
@@ -431,10 +420,10 @@ def measure(vehicles: int, window_s: float, host: str = "processes",
         for w in workers:
             w.send(f"go {t0_ns} {end_ns}\n")
         pids = [sim.proc.pid] + [w.proc.pid for w in workers]
-        _sleep_until_ns(t0_ns)
-        cpu0 = [_cpu_s(pid) for pid in pids]
-        _sleep_until_ns(end_ns)
-        cpu1 = [_cpu_s(pid) for pid in pids]
+        _sleep_until(t0_ns)
+        cpu0 = [cpu_s(pid) for pid in pids]
+        _sleep_until(end_ns)
+        cpu1 = [cpu_s(pid) for pid in pids]
         deadline = time.monotonic() + EXIT_TIMEOUT_S
         results: list[dict[str, Any]] = []
         for w in workers:
@@ -454,7 +443,7 @@ def _row(vehicles: int, host: str, loop: str, window_s: float, results: list[dic
     lat = [s for r in results for s in r["latency_ns"]]
 
     def ms(i: int, q: float) -> float:
-        return _pct(sorted(s[i] for s in lat), q) / 1e6
+        return pct(sorted(s[i] for s in lat), q) / 1e6
 
     p99 = ms(3, 0.99)
     on_fresh = sorted(s[3] for s in lat if s[4])
@@ -468,7 +457,7 @@ def _row(vehicles: int, host: str, loop: str, window_s: float, results: list[dic
         "setpoint_hz": sum(sent) / len(sent), "setpoint_hz_min": min(sent),
         "missed_periods": missed, "miss_rate": missed / (periods * vehicles),
         "latency_p50_ms": ms(3, 0.5), "latency_p99_ms": p99, "latency_max_ms": ms(3, 1.0),
-        "fresh_p99_ms": _pct(on_fresh, 0.99) / 1e6 if on_fresh else None,
+        "fresh_p99_ms": pct(on_fresh, 0.99) / 1e6 if on_fresh else None,
         "stale_pct": 100.0 * (1 - len(on_fresh) / max(1, len(lat))),
         "rx_p99_ms": ms(0, 0.99), "handoff_p99_ms": ms(1, 0.99), "compute_p99_ms": ms(2, 0.99),
         "telemetry_gap_max_ms": max(r["gap_max_ns"] for r in results) / 1e6,

@@ -41,7 +41,6 @@ import os
 import queue
 import random
 import re
-import socket
 import statistics
 import subprocess
 import sys
@@ -51,6 +50,9 @@ import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any, Final
+
+from agent.swarm import free_port
+from bench._procs import cpu_s
 
 ROOT: Final = Path(__file__).resolve().parent.parent
 PAPER: Final = ROOT / "scenarios" / "paper.toml"
@@ -195,12 +197,6 @@ def _publisher(hub_cfg: str, last_tick: int) -> None:
 # ------------------------------------------------------------------ processes
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 class _Lines:
     """The JSON lines a child prints, read by a thread so that waiting can time out."""
 
@@ -254,12 +250,6 @@ def _child(argv: Sequence[str], log: Path | None = None,
             out.close()
 
 
-def _cpu_s(pid: int) -> float:
-    """CPU time (user + system, all threads) a live process has used, in seconds."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
 def _corral(*args: str) -> list[str]:
     return [sys.executable, "-m", "agent.cli", *args]
 
@@ -296,7 +286,7 @@ def bench_recorder(quick: bool, tmp: Path) -> list[dict[str, Any]]:
 
     last_tick = load_scenario(PAPER).ticks - 1
     pool, last = _pool(last_tick)
-    hub_cfg, client_cfg = hub_configs(tmp, _free_port())
+    hub_cfg, client_cfg = hub_configs(tmp, free_port())
     steps: list[int | None] = [10_000, 30_000, 100_000, None]
     if not quick:
         steps.insert(3, 200_000)
@@ -319,11 +309,11 @@ def bench_recorder(quick: bool, tmp: Path) -> list[dict[str, Any]]:
                                             "out": str(out)}) + "\n")
                 pub.stdin.flush()
                 lines.next(HELLO_TIMEOUT_S + 10, name)
-                cpu0 = _cpu_s(rec.pid)  # up and idle (saying hello): start-up left out
+                cpu0 = cpu_s(rec.pid)  # up and idle (saying hello): start-up left out
                 pub.stdin.write("go\n")
                 pub.stdin.flush()
                 res = lines.next(max_s + DONE_TIMEOUT_S + 10, name)
-                cpu = _cpu_s(rec.pid) - cpu0
+                cpu = cpu_s(rec.pid) - cpu0
                 code = rec.wait(timeout=30)
             text = log.read_text()
             m = re.search(r"recorder: (\d+) messages written, (\d+) rejected", text)
@@ -434,7 +424,7 @@ def bench_replay_zenoh(session: Path, repeats: int, tmp: Path, what: str) -> dic
     from agent.bus import ZenohBus, ZenohOptions
     from agent.swarm import hub_configs
 
-    hub_cfg, client_cfg = hub_configs(tmp, _free_port())
+    hub_cfg, client_cfg = hub_configs(tmp, free_port())
     walls, totals, published, span = [], [], 0, 0.0
     got = threading.Condition()
     count = [0]

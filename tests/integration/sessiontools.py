@@ -6,7 +6,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
-import socket
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -15,7 +14,7 @@ import pytest
 from agent.bus import ZenohBus, ZenohOptions
 from agent.cli import main as corral_main
 from agent.errors import CorralError
-from agent.swarm import hub_configs
+from agent.swarm import free_port, hub_configs
 from bridge.cli_sessions import add_parsers
 from tests.conftest import PAPER
 
@@ -62,17 +61,11 @@ def run(argv: list[str]) -> tuple[int, str, str]:
     return code, out.getvalue(), err.getvalue()
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @contextlib.contextmanager
 def hub(out: Path) -> Iterator[tuple[ZenohBus, Path]]:
     """A Zenoh router on a free loopback port, scouting off, as ``corral swarm`` opens
     one: the router's bus and the client config file for everyone else."""
-    hub_cfg, client_cfg = hub_configs(out, _free_port())
+    hub_cfg, client_cfg = hub_configs(out, free_port())
     with ZenohBus(ZenohOptions(config_file=hub_cfg)) as bus:
         yield bus, client_cfg
 

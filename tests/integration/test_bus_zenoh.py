@@ -13,7 +13,6 @@ import argparse
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -36,6 +35,7 @@ from agent.bus import (
     add_zenoh_arguments,
     zenoh_options_from_args,
 )
+from agent.swarm import free_port
 from agent.wire import Beacon, Dims, encode
 
 TIMEOUT_S = 10.0
@@ -87,12 +87,6 @@ def publish_until_heard(tx: Bus, key: str, payload: bytes, rec: Recorder,
         if rec.wait_for((key, payload), timeout_s=0.05):
             return True
     return False
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @pytest.fixture

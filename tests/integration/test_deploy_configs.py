@@ -9,7 +9,6 @@ import configparser
 import json
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -22,6 +21,7 @@ from agent._zenoh_bus import _loopback_json5
 from agent.bus import ZenohBus, ZenohOptions
 from agent.errors import CorralError
 from agent.router import LEASE_MS, acl_router_config, add_parsers, issue_certs
+from agent.swarm import free_port
 from tests.conftest import ROOT
 
 ZENOH = ROOT / "deploy" / "zenoh"
@@ -154,14 +154,8 @@ def test_certs_bad_input_is_one_line_and_exit_2(tmp_path: Path) -> None:
 # ----------------------------------------------------------------- router
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def test_router_routes_between_two_clients_and_stops_on_sigint(tmp_path: Path) -> None:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     log = tmp_path / "router.log"
     with open(log, "wb") as out:
         proc = subprocess.Popen([sys.executable, "-u", "-m", "agent.router", "router",
