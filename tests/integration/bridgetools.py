@@ -14,7 +14,7 @@ import socket
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -177,8 +177,16 @@ def follower(sc: Scenario, fid: str = "F1") -> FollowerSpec:
 @contextlib.contextmanager
 def vehicle(spec: FollowerSpec, personality: str = "arducopter", sysid: int = 1,
             speed: float = SPEED) -> Iterator[VehicleSim]:
-    """A simulated vehicle at ``spec``'s start, on a free TCP port."""
-    with VehicleSim(sim_config(spec, sysid, 0, speed, 1.0, personality)) as sim:
+    """A simulated vehicle at ``spec``'s start, on a free TCP port.
+
+    PX4's COM_OF_LOSS_T (1 s) is 0.1 s of wall time at the tests' 10x: a stall of this VM
+    that long (they reach 70 ms and more) would drop the vehicle out of OFFBOARD, into
+    Position, in the middle of a take-off. The PX4 vehicle here waits 5 s of its time
+    (0.5 s of wall time) instead; what these tests check does not depend on the figure."""
+    config = sim_config(spec, sysid, 0, speed, 1.0, personality)
+    if personality == "px4":
+        config = replace(config, params=(*config.params, ("COM_OF_LOSS_T", 5.0)))
+    with VehicleSim(config) as sim:
         yield sim
 
 
