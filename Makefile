@@ -30,7 +30,7 @@ test: $(STAMP) sysdeps
 	$(PY) -m pytest -q
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check agent bridge sim_plant tests bench
+	$(VENV)/bin/ruff check agent bridge corral sim_plant tests bench
 
 typecheck: $(STAMP)
 	$(VENV)/bin/mypy

@@ -4,13 +4,12 @@ Modules (each lists its public names in ``__all__``): ``scenario`` (load and val
 ``synthesis`` (regulator equation, gains), ``graph`` (Laplacians, Lemma 2.1 checks),
 ``coupling``, ``trigger``, ``observer``, ``topology``, ``engine`` (the in-process swarm),
 ``core`` (one agent's controller), ``wire`` (records and keys), ``bus`` (Zenoh and
-in-memory buses), ``plant`` (plant backends by URI scheme), ``runtime`` (agents and the
-clock on a bus), ``swarm`` (the process launcher), ``metrics``, ``generate``, ``errors``,
-``cli`` (the ``corral`` command).
+in-memory buses), ``plant`` (plant backends by URI scheme, found through entry points),
+``runtime`` (agents and the clock on a bus), ``metrics``, ``generate``, ``errors``.
+Imports ``sim_plant`` only, in any form.
 """
 
 __all__ = [
-    "bus", "cli", "core", "coupling", "engine", "errors", "generate", "graph", "metrics",
-    "observer", "plant", "runtime", "scenario", "swarm", "synthesis", "topology", "trigger",
-    "wire",
+    "bus", "core", "coupling", "engine", "errors", "generate", "graph", "metrics",
+    "observer", "plant", "runtime", "scenario", "synthesis", "topology", "trigger", "wire",
 ]

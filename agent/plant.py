@@ -1,11 +1,18 @@
-"""Plant backends, chosen by URI scheme through one explicit registry.
+"""Plant backends, found by URI scheme through Python entry points.
 
-A follower's controller talks to its plant only through :class:`Plant`. Schemes:
+A follower's controller talks to its plant only through :class:`Plant`. A backend is an
+*opener* ``(uri, spec, dt_s, port) -> Plant`` registered under the entry-point group
+``corral.plants`` with its scheme as the name, the way pytest finds plugins; Corral's own
+``pyproject.toml`` registers ``linear`` (the in-process LTI plant of the follower's own
+``A``, ``B``, stepped exactly once per control period, :class:`LinearBackend`) and the
+MAVLink bridge's ``mavlink+tcp``, ``mavlink+udp`` and ``mavlink+serial``. A third party
+adds a backend (a Crazyflie, a ROS 2 node) by declaring one in its own package::
 
-* ``linear:`` -- the in-process LTI plant of the follower's own ``A``, ``B``
-  (:mod:`sim_plant.linear`), stepped exactly once per control period;
-* ``mavlink+tcp://``, ``mavlink+udp://``, ``mavlink+serial://`` -- a vehicle through the
-  MAVLink bridge (:mod:`bridge.mavlink`, loaded only when asked for).
+    [project.entry-points."corral.plants"]
+    crazyflie = "mypkg.plant:open_crazyflie"
+
+This module names no backend but its own linear one; an unknown scheme lists the schemes
+installed.
 
 A plant on the wall clock (a vehicle) has a lifecycle the runtime drives around the
 control loop: entering connects; :meth:`Plant.prepare` makes it ready to be commanded
@@ -18,10 +25,10 @@ implements them all as nothing.
 
 from __future__ import annotations
 
-import importlib
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from importlib.metadata import entry_points
 from types import TracebackType
 from typing import Protocol, Self
 
@@ -33,7 +40,8 @@ from agent.scenario import FollowerSpec
 from agent.wire import Record, VehicleState
 from sim_plant.linear import LinearPlant
 
-__all__ = ["LinearBackend", "Plant", "PlantPort", "open_plant", "scheme_of"]
+__all__ = ["PLANT_GROUP", "LinearBackend", "Plant", "PlantPort", "open_linear", "open_plant",
+           "plant_schemes", "scheme_of"]
 
 Arr = NDArray[np.float64]
 
@@ -180,36 +188,37 @@ def scheme_of(uri: str) -> str:
 
 
 Opener = Callable[[str, FollowerSpec, float, PlantPort], Plant]
+#: the entry-point group plant backends are registered under
+PLANT_GROUP = "corral.plants"
 
 
-def _linear(uri: str, spec: FollowerSpec, dt_s: float, port: PlantPort) -> Plant:
+def open_linear(uri: str, spec: FollowerSpec, dt_s: float, port: PlantPort) -> Plant:
+    """The opener of ``linear:`` (entry point ``corral.plants``: ``linear``)."""
     if uri not in ("linear:", "linear"):
         raise PlantError(f"plant {uri!r}: the linear backend takes no arguments ('linear:')")
     return LinearBackend(spec, dt_s)
 
 
-def _mavlink(uri: str, spec: FollowerSpec, dt_s: float, port: PlantPort) -> Plant:
+def plant_schemes() -> dict[str, str]:
+    """Every installed plant scheme -> its opener's ``module:function`` (entry points)."""
+    return {ep.name: ep.value for ep in entry_points(group=PLANT_GROUP)}
+
+
+def _opener(uri: str) -> Opener:
+    scheme = scheme_of(uri)
+    found = [ep for ep in entry_points(group=PLANT_GROUP) if ep.name == scheme]
+    if not found:
+        raise PlantError(f"plant {uri!r}: unknown scheme (known: "
+                         f"{', '.join(sorted(plant_schemes()))})")
     try:
-        module = importlib.import_module("bridge.mavlink")
-    except ModuleNotFoundError:
-        raise PlantError(f"plant {uri!r}: the MAVLink bridge is not available") from None
-    opener: Opener = module.open_mavlink_plant
-    return opener(uri, spec, dt_s, port)
-
-
-#: scheme -> opener; the one place plant backends are registered
-_REGISTRY: dict[str, Opener] = {
-    "linear": _linear,
-    "mavlink+tcp": _mavlink,
-    "mavlink+udp": _mavlink,
-    "mavlink+serial": _mavlink,
-}
+        opener: Opener = found[0].load()
+    except (ImportError, AttributeError) as exc:
+        raise PlantError(f"plant {uri!r}: its backend {found[0].value!r} does not load: "
+                         f"{exc}") from None
+    return opener
 
 
 def open_plant(uri: str, spec: FollowerSpec, dt_s: float, port: PlantPort | None = None) -> Plant:
     """Open the plant backend named by ``uri`` (not yet entered: entering connects);
     raises PlantError for unknown schemes and bad URIs."""
-    opener = _REGISTRY.get(scheme_of(uri))
-    if opener is None:
-        raise PlantError(f"plant {uri!r}: unknown scheme (known: {', '.join(sorted(_REGISTRY))})")
-    return opener(uri, spec, dt_s, port or PlantPort(agent_id=spec.id))
+    return _opener(uri)(uri, spec, dt_s, port or PlantPort(agent_id=spec.id))

@@ -39,6 +39,7 @@ from agent.plant import Plant, PlantPort, open_plant
 from agent.scenario import Scenario
 from agent.synthesis import Gains, synthesise_follower
 from agent.topology import stamp_ns
+from agent.vehicle import wall_limit_s
 from agent.wire import (
     Ack,
     Beacon,
@@ -444,8 +445,7 @@ def _follower_realtime(sc: Scenario, fid: str, gains: Gains, plant: Plant, inbox
     core = FollowerCore(sc, gains, fid, epoch_ns=epoch)
     vehicle = plant.wall_clock
     spec = next(f for f in sc.followers if f.id == fid)
-    bus_limit_s = (spec.vehicle.bus_timeout_s if spec.vehicle else 3.0) / speed
-    bus_limit_s = max(bus_limit_s, min(1.0, bus_limit_s * speed))  # as the bridge's limits
+    bus_limit_s = wall_limit_s(spec.vehicle.bus_timeout_s if spec.vehicle else 3.0, speed)
     senders = core.senders
     if vehicle:
         _sleep_until(epoch)

@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agent.errors import ScenarioError
+from agent.wire import ID_PATTERN
 
 __all__ = [  # noqa: RUF022 (plain sorted(), as tests/unit/test_layout.py checks)
     "CouplingSpec",
@@ -43,7 +44,7 @@ __all__ = [  # noqa: RUF022 (plain sorted(), as tests/unit/test_layout.py checks
 ]
 
 Matrix = NDArray[np.float64]
-_ID_RE: Final = re.compile(r"^[A-Za-z][A-Za-z0-9_\-]{0,63}$")
+_ID_RE: Final = re.compile(ID_PATTERN)
 _EDGE_RE: Final = re.compile(r"^\s*([A-Za-z][\w\-]*)\s*->\s*([A-Za-z][\w\-]*)\s*$")
 
 

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from typing import Any, ClassVar, Final
 
 from agent.errors import WireError
+from agent.vehicle import Lifecycle as _Lifecycle
 
 __all__ = [  # noqa: RUF022 (plain sorted(), as tests/unit/test_layout.py checks)
     "ACK_PHASES",
@@ -45,6 +46,7 @@ __all__ = [  # noqa: RUF022 (plain sorted(), as tests/unit/test_layout.py checks
     "ClockTick",
     "Command",
     "Dims",
+    "ID_PATTERN",
     "LIFECYCLE_STATES",
     "LeaderState",
     "Lifecycle",
@@ -69,7 +71,9 @@ __all__ = [  # noqa: RUF022 (plain sorted(), as tests/unit/test_layout.py checks
 
 SCHEMA_VERSION: Final = 1
 MAX_PAYLOAD_BYTES: Final = 64 * 1024
-_ID_RE: Final = re.compile(r"^[A-Za-z][A-Za-z0-9_\-]{0,63}$")
+#: an agent id (and a swarm name): a letter, then up to 63 letters, digits, _ or -
+ID_PATTERN: Final = r"^[A-Za-z][A-Za-z0-9_\-]{0,63}$"
+_ID_RE: Final = re.compile(ID_PATTERN)
 TRIGGER_REASONS: Final = ("initial", "event", "periodic", "heartbeat")
 
 
@@ -354,9 +358,8 @@ class Presence:
                    _int(obj.get("stamp_ns"), "stamp_ns"))
 
 
-#: a vehicle follower's lifecycle (bridge.mavlink.Lifecycle), in order of a normal flight
-LIFECYCLE_STATES: Final = ("connecting", "ready", "armed", "airborne", "engaged", "holding",
-                           "landing", "done")
+#: a vehicle follower's lifecycle states (agent.vehicle.Lifecycle), in order of a normal flight
+LIFECYCLE_STATES: Final = tuple(s.value for s in _Lifecycle)
 VEHICLE_EVENTS: Final = ("fence", "failsafe", "command", "warning", "statustext")
 COMMAND_ACTIONS: Final = ("land", "hold", "kill")
 

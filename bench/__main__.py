@@ -67,7 +67,7 @@ def bench_engine(quick: bool) -> list[dict[str, Any]]:
 
 
 def _sim_summary(overrides: list[str]) -> dict[str, Any]:
-    from agent.cli import main
+    from corral.cli import main
 
     with tempfile.TemporaryDirectory() as d:
         argv = ["sim", str(PAPER), "--out", d, "--quiet"]
@@ -128,9 +128,9 @@ def _swarm_run(path: Path, overrides: list[str], clock: str = "lockstep",
     """One ``corral swarm`` run with its processes' CPU and memory (and, realtime, the
     session's deadline misses)."""
     from agent.scenario import load_scenario
-    from agent.swarm import run_swarm
     from bench._procs import ProcSampler
-    from bridge.summary import summarize
+    from corral.summary import summarize
+    from corral.swarm import run_swarm
 
     sc = load_scenario(path, overrides)
     with tempfile.TemporaryDirectory() as d:
@@ -171,7 +171,7 @@ def _recorded_sim() -> None:
     from agent.engine import Engine
     from agent.scenario import load_scenario
     from agent.synthesis import synthesise
-    from bridge.session import SessionMeta, SessionWriter
+    from corral.session import SessionMeta, SessionWriter
 
     sc = load_scenario(PAPER)
     meta = SessionMeta(swarm=sc.swarm, clock="sim", scenario=dict(sc.resolved),

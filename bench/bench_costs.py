@@ -66,7 +66,7 @@ def wake_up(n: int) -> dict[str, Any]:
 def zenoh_put(n: int, paced: bool, express: bool) -> dict[str, Any]:
     import zenoh
 
-    from agent.swarm import free_port
+    from corral.swarm import free_port
 
     port = free_port()
     sub = subprocess.Popen([sys.executable, "-c", _SUBSCRIBER, str(port), str(n)], cwd=ROOT,

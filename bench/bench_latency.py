@@ -21,8 +21,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from agent.swarm import free_port
 from bench._procs import pct
+from corral.swarm import free_port
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -57,7 +57,7 @@ def _router(port: int) -> subprocess.Popen[str]:
     """A ``corral router`` on ``port`` of 127.0.0.1, once it accepts connections."""
     import socket
 
-    proc = subprocess.Popen([sys.executable, "-m", "agent.cli", "router", "--listen",
+    proc = subprocess.Popen([sys.executable, "-m", "corral", "router", "--listen",
                              f"tcp/127.0.0.1:{port}"], cwd=ROOT, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, text=True)
     deadline = time.monotonic() + 20.0

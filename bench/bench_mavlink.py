@@ -383,7 +383,7 @@ def _children() -> Iterator[list[_Child]]:
 
 def _corral() -> list[str]:
     script = Path(sys.executable).with_name("corral")
-    return [str(script)] if script.exists() else [sys.executable, "-m", "agent.cli"]
+    return [str(script)] if script.exists() else [sys.executable, "-m", "corral"]
 
 
 def measure(vehicles: int, window_s: float, host: str = "processes",

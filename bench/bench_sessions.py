@@ -15,17 +15,17 @@ yet, so a recorder that cannot keep up shows as back-pressure (``send_msg_s`` be
 offered rate) or as ``lag_s`` (the file was finished that long after the last message was
 sent), not as loss. ``msg_s`` = recorded / (footer written - first message sent);
 ``cpu_us_msg`` = the recorder process's CPU (all threads) per message recorded.
-*recorder loop, no bus* times :func:`bridge.recorder.run_recorder` in this process on
+*recorder loop, no bus* times :func:`corral.recorder.run_recorder` in this process on
 the in-memory bus with the whole run queued before it starts: its own ceiling.
 
 *replay*: ``corral replay --as-fast-as-possible`` over Zenoh (a client of a router in this
-process that counts every message) and :func:`bridge.replay.replay` on the in-memory bus
+process that counts every message) and :func:`corral.replay.replay` on the in-memory bus
 (a subscriber counting), for a ``corral sim`` session of the paper scenario (and, in full
 mode, a lockstep swarm's). ``x_realtime`` = session span (first to last timed record) /
 the replay's own wall time (reading the file and publishing; without process start-up or
 opening the Zenoh session, which ``wall_incl_startup_s`` includes).
 
-*verify*: :func:`bridge.verify.verify`, what ``corral replay --verify`` runs (reading the
+*verify*: :func:`corral.verify.verify`, what ``corral replay --verify`` runs (reading the
 session, then re-running every follower), in this process; ``x_realtime`` = session span
 / its wall time.
 
@@ -51,8 +51,8 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any, Final
 
-from agent.swarm import free_port
 from bench._procs import cpu_s
+from corral.swarm import free_port
 
 ROOT: Final = Path(__file__).resolve().parent.parent
 PAPER: Final = ROOT / "scenarios" / "paper.toml"
@@ -251,7 +251,7 @@ def _child(argv: Sequence[str], log: Path | None = None,
 
 
 def _corral(*args: str) -> list[str]:
-    return [sys.executable, "-m", "agent.cli", *args]
+    return [sys.executable, "-m", "corral", *args]
 
 
 # ------------------------------------------------------------------ recorder
@@ -260,7 +260,7 @@ def _corral(*args: str) -> list[str]:
 def _read_back(path: Path, pool: Traffic, last: Traffic, pooled: int) -> tuple[int, bool]:
     """Messages of the traffic recorded, and whether the file is complete and each topic
     holds exactly the bytes sent on it, in order."""
-    from bridge.recover import RawMessage, RawScan
+    from corral.recover import RawMessage, RawScan
 
     sent: dict[str, list[bytes]] = {}
     for i in range(pooled):
@@ -282,7 +282,7 @@ def bench_recorder(quick: bool, tmp: Path) -> list[dict[str, Any]]:
     not held back (>= 95 % of the rate) and the file finished < 0.5 s after the last
     message; and the best ``msg_s`` of a lossless step."""
     from agent.scenario import load_scenario
-    from agent.swarm import hub_configs
+    from corral.swarm import hub_configs
 
     last_tick = load_scenario(PAPER).ticks - 1
     pool, last = _pool(last_tick)
@@ -338,14 +338,14 @@ def bench_recorder(quick: bool, tmp: Path) -> list[dict[str, Any]]:
 
 
 def bench_recorder_loop(quick: bool, tmp: Path) -> dict[str, Any]:
-    """:func:`bridge.recorder.run_recorder` in this process on a :class:`MemoryBus`, the
+    """:func:`corral.recorder.run_recorder` in this process on a :class:`MemoryBus`, the
     whole run queued at its first hello: what its own loop (validate every payload,
     write, finish the file) does per second and per message of CPU."""
     from agent.bus import MemoryNetwork
     from agent.scenario import load_scenario
     from agent.wire import key
-    from bridge.recorder import run_recorder
-    from bridge.session import SessionMeta
+    from corral.recorder import run_recorder
+    from corral.session import SessionMeta
 
     sc = load_scenario(PAPER)
     meta = SessionMeta(swarm=sc.swarm, clock="lockstep", scenario=dict(sc.resolved),
@@ -395,7 +395,7 @@ def _spread(values: list[float]) -> tuple[float, float, float]:
 
 def bench_replay_memory(session: Path, repeats: int, what: str) -> dict[str, Any]:
     from agent.bus import MemoryBus
-    from bridge.replay import replay
+    from corral.replay import replay
 
     walls, published, span = [], 0, 0.0
     for _ in range(repeats):
@@ -422,7 +422,7 @@ _DESCRIBE: Final = re.compile(r"replayed (\d+) messages .*\(([\d.]+) s of sessio
 def bench_replay_zenoh(session: Path, repeats: int, tmp: Path, what: str) -> dict[str, Any]:
     """``corral replay --as-fast-as-possible`` into a router here that counts arrivals."""
     from agent.bus import ZenohBus, ZenohOptions
-    from agent.swarm import hub_configs
+    from corral.swarm import hub_configs
 
     hub_cfg, client_cfg = hub_configs(tmp, free_port())
     walls, totals, published, span = [], [], 0, 0.0
@@ -463,9 +463,9 @@ def bench_replay_zenoh(session: Path, repeats: int, tmp: Path, what: str) -> dic
 
 
 def bench_verify(session: Path, repeats: int, what: str) -> dict[str, Any]:
-    from bridge.replay import UNTIMED_KINDS
-    from bridge.session import read_session
-    from bridge.verify import verify
+    from corral.replay import UNTIMED_KINDS
+    from corral.session import read_session
+    from corral.verify import verify
 
     messages = read_session(session).messages
     stamps = [m.log_time_ns for m in messages if m.kind not in UNTIMED_KINDS]

@@ -2,7 +2,7 @@
 
 ``open_mavlink_plant(uri, spec, dt_s, port)`` is what :func:`agent.plant.open_plant`
 calls for ``mavlink+tcp://``, ``mavlink+udp://`` and ``mavlink+serial://`` (URI syntax in
-:mod:`bridge._mavlink_link`). The plant's :class:`Lifecycle` is an explicit state machine,
+:mod:`bridge._mavlink_link`). The plant's :class:`~agent.vehicle.Lifecycle` is a state machine,
 each transition published (``corral/<swarm>/lifecycle/<id>``) and so recorded::
 
     CONNECTING  entering: our HEARTBEAT at 1 Hz, the vehicle's heard, autopilot identified
@@ -35,7 +35,6 @@ share ``self._lock``.
 
 from __future__ import annotations
 
-import enum
 import logging
 import math
 import struct
@@ -51,13 +50,14 @@ from numpy.typing import NDArray
 from agent.errors import PlantError
 from agent.plant import PlantPort
 from agent.scenario import FollowerSpec, VehicleSpec
+from agent.vehicle import FLYING, TRANSITIONS, Lifecycle, wall_limit_s
 from agent.wire import Lifecycle as LifecycleRecord
 from agent.wire import VehicleEvent, VehicleState
 from bridge._mavlink_autopilot import DIALECTS, MULTIROTOR_TYPES, Dialect
 from bridge._mavlink_control import Setpoint, StateMap, flat_ne, limit_to_fence
 from bridge._mavlink_link import LinkSpec, MavLink, VehicleView, parse_uri
 
-__all__ = ["Lifecycle", "LifecycleError", "MavlinkPlant", "open_mavlink_plant"]
+__all__ = ["LifecycleError", "MavlinkPlant", "open_mavlink_plant"]
 
 _log = logging.getLogger("corral.mavlink")
 Arr = NDArray[np.float64]
@@ -78,32 +78,6 @@ CLAIM_WAIT_S = 0.5  # wall seconds (at least) to hear other followers' vehicles 
 #: (Manual before 1.14), 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm
 COM_OBL_RC_ACT_NAMES: Final = {0: "Position", 1: "Altitude", 2: "Stabilized", 3: "Return",
                                4: "Land", 5: "Hold", 6: "Terminate", 7: "Disarm"}
-
-
-class Lifecycle(enum.Enum):
-    CONNECTING = "connecting"
-    READY = "ready"
-    ARMED = "armed"
-    AIRBORNE = "airborne"
-    ENGAGED = "engaged"
-    HOLDING = "holding"
-    LANDING = "landing"
-    DONE = "done"
-
-
-_NEXT: Final[dict[Lifecycle, frozenset[Lifecycle]]] = {
-    Lifecycle.CONNECTING: frozenset({Lifecycle.READY, Lifecycle.DONE}),
-    Lifecycle.READY: frozenset({Lifecycle.ARMED, Lifecycle.DONE}),
-    Lifecycle.ARMED: frozenset({Lifecycle.AIRBORNE, Lifecycle.LANDING, Lifecycle.DONE}),
-    Lifecycle.AIRBORNE: frozenset({Lifecycle.ENGAGED, Lifecycle.HOLDING, Lifecycle.LANDING,
-                                   Lifecycle.DONE}),
-    Lifecycle.ENGAGED: frozenset({Lifecycle.HOLDING, Lifecycle.LANDING, Lifecycle.DONE}),
-    Lifecycle.HOLDING: frozenset({Lifecycle.LANDING, Lifecycle.DONE}),
-    Lifecycle.LANDING: frozenset({Lifecycle.DONE}),
-    Lifecycle.DONE: frozenset(),
-}
-_FLYING: Final = frozenset({Lifecycle.ARMED, Lifecycle.AIRBORNE, Lifecycle.ENGAGED,
-                            Lifecycle.HOLDING, Lifecycle.LANDING})
 
 
 class LifecycleError(PlantError):
@@ -160,11 +134,8 @@ class MavlinkPlant:
     # -- small helpers ------------------------------------------------------------------
 
     def _w(self, vehicle_s: float, floor: float = 1.0) -> float:
-        """Wall seconds for a duration in vehicle seconds: divided by ``--speed`` (a
-        faster-than-real-time simulator), but not below ``floor`` (or the duration itself),
-        so a loaded machine running simulators does not trip short limits. At speed 1, the
-        duration as it is."""
-        return max(vehicle_s / self.port.speed, min(vehicle_s, floor))
+        """Wall seconds for a duration in vehicle seconds (:func:`agent.vehicle.wall_limit_s`)."""
+        return wall_limit_s(vehicle_s, self.port.speed, floor)
 
     @property
     def lifecycle(self) -> Lifecycle:
@@ -195,9 +166,9 @@ class MavlinkPlant:
             old = self.state_
             if new is old:
                 return
-            if new not in _NEXT[old]:
+            if new not in TRANSITIONS[old]:
                 raise LifecycleError(f"{self.id}: lifecycle {old.value} -> {new.value} is not a "
-                                     f"transition (allowed: {sorted(s.value for s in _NEXT[old])})")
+                                     f"transition (allowed: {sorted(s.value for s in TRANSITIONS[old])})")
             self.state_ = new
             self.transitions.append((new, reason))
         _log.info("%s: %s -> %s%s", self.id, old.value, new.value, f" ({reason})" if reason else "")
@@ -710,7 +681,7 @@ class MavlinkPlant:
                                         f"[{sev}] {text}"[:200]))
         with self._lock:
             state = self.state_
-            if (state in _FLYING and not self._silent and vw.local_wall
+            if (state in FLYING and not self._silent and vw.local_wall
                     and age > self._w(self.vehicle.telemetry_timeout_s)):
                 self._telemetry_lost(age)
             if self._silent:

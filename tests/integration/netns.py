@@ -247,8 +247,8 @@ class Procs:
 
 # ------------------------------------------------------------- swarm on hosts
 
-CLI = [sys.executable, "-m", "agent.cli"]
-ROUTER = [sys.executable, "-m", "agent.router", "router"]
+CLI = [sys.executable, "-m", "corral"]
+ROUTER = [sys.executable, "-m", "corral.router", "router"]
 HELPER = [sys.executable, "-m", "tests.integration.netns"]
 #: where the paper scenario's agents run: two vehicles' companion computers
 PLACEMENT = {"L5": "v1", "L6": "v1", "F1": "v1", "F2": "v1",

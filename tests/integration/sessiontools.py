@@ -12,10 +12,10 @@ from pathlib import Path
 import pytest
 
 from agent.bus import ZenohBus, ZenohOptions
-from agent.cli import main as corral_main
 from agent.errors import CorralError
-from agent.swarm import free_port, hub_configs
-from bridge.cli_sessions import add_parsers
+from corral.cli import main as corral_main
+from corral.cli_sessions import add_parsers
+from corral.swarm import free_port, hub_configs
 from tests.conftest import PAPER
 
 LOCKSTEP_S = 3.0  # simulated seconds of the shared lockstep recording

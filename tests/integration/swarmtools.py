@@ -8,8 +8,8 @@ from pathlib import Path
 
 from agent.errors import WireError
 from agent.scenario import load_scenario
-from agent.swarm import SwarmProcesses
 from agent.wire import ClockTick, decode, key
+from corral.swarm import SwarmProcesses
 from tests.conftest import PAPER
 
 

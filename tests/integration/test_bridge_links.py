@@ -15,8 +15,9 @@ from dataclasses import replace
 import pytest
 
 from agent.plant import PlantPort
+from agent.vehicle import Lifecycle
 from bridge._mavlink_sims import sim_config
-from bridge.mavlink import Lifecycle, open_mavlink_plant
+from bridge.mavlink import open_mavlink_plant
 from sim_plant.vehicle_sim import Endpoint, VehicleSim
 from tests.integration.bridgetools import SPEED, Records, follower, quad, vehicle
 

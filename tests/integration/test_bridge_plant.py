@@ -19,7 +19,8 @@ import pytest
 
 from agent.errors import PlantError
 from agent.scenario import Scenario
-from bridge.mavlink import Lifecycle, MavlinkPlant
+from agent.vehicle import Lifecycle
+from bridge.mavlink import MavlinkPlant
 from sim_plant.vehicle_sim import VehicleSim
 from tests.integration.bridgetools import (
     BRAKE,

@@ -19,14 +19,14 @@ from typing import Any
 
 import pytest
 
-from agent.cli import main
 from agent.errors import WireError
 from agent.scenario import load_scenario
-from agent.swarm import MAVLINK_SIM, SwarmProcesses
 from agent.wire import Lifecycle, Presence, VehicleState, decode_keyed
 from bridge._mavlink_sims import sim_config
 from bridge.fleet import send_commands
-from bridge.session import read_session
+from corral.cli import main
+from corral.session import read_session
+from corral.swarm import MAVLINK_SIM, SwarmProcesses
 from sim_plant.vehicle_sim import VehicleSim
 from tests.integration.bridgetools import QUAD, SPEED, Tap
 

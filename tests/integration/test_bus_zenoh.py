@@ -35,8 +35,8 @@ from agent.bus import (
     add_zenoh_arguments,
     zenoh_options_from_args,
 )
-from agent.swarm import free_port
 from agent.wire import Beacon, Dims, encode
+from corral.swarm import free_port
 
 TIMEOUT_S = 10.0
 ROOT = Path(__file__).resolve().parents[2]

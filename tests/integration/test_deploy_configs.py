@@ -20,8 +20,8 @@ import zenoh
 from agent._zenoh_bus import _loopback_json5
 from agent.bus import ZenohBus, ZenohOptions
 from agent.errors import CorralError
-from agent.router import LEASE_MS, acl_router_config, add_parsers, issue_certs
-from agent.swarm import free_port
+from corral.router import LEASE_MS, acl_router_config, add_parsers, issue_certs
+from corral.swarm import free_port
 from tests.conftest import ROOT
 
 ZENOH = ROOT / "deploy" / "zenoh"
@@ -144,7 +144,7 @@ def test_certs_refuse_bad_agent_ids(tmp_path: Path, agents: str) -> None:
 
 
 def test_certs_bad_input_is_one_line_and_exit_2(tmp_path: Path) -> None:
-    proc = subprocess.run([sys.executable, "-m", "agent.router", "certs", "--out",
+    proc = subprocess.run([sys.executable, "-m", "corral.router", "certs", "--out",
                            str(tmp_path), "--agents", "9x"], capture_output=True, text=True,
                           cwd=ROOT, timeout=60, check=False)
     assert proc.returncode == 2
@@ -158,7 +158,7 @@ def test_router_routes_between_two_clients_and_stops_on_sigint(tmp_path: Path) -
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     log = tmp_path / "router.log"
     with open(log, "wb") as out:
-        proc = subprocess.Popen([sys.executable, "-u", "-m", "agent.router", "router",
+        proc = subprocess.Popen([sys.executable, "-u", "-m", "corral.router", "router",
                                  "--config", str(ZENOH / "router.json5"), "--listen", endpoint],
                                 stdout=out, stderr=subprocess.STDOUT, cwd=ROOT)
     try:

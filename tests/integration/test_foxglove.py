@@ -15,10 +15,10 @@ import pytest
 from websockets.sync.client import connect
 
 from agent.errors import CorralError
-from bridge.foxglove import FOXGLOVE_ENUMS, FOXGLOVE_TYPES, LINE_LOOP, add_scene, schema, serve_live
-from bridge.recover import RawMessage, RawScan
-from bridge.replay import replay
-from bridge.session import read_session
+from corral.foxglove import FOXGLOVE_ENUMS, FOXGLOVE_TYPES, LINE_LOOP, add_scene, schema, serve_live
+from corral.recover import RawMessage, RawScan
+from corral.replay import replay
+from corral.session import read_session
 from tests.integration.sessiontools import client, hub, run, sim_session
 
 TIMEOUT_S = 15.0

@@ -25,10 +25,10 @@ from typing import Any
 
 import pytest
 
-from agent.router import LEASE_MS
 from agent.wire import Telemetry
-from bridge.session import read_session
-from bridge.summary import summarize
+from corral.router import LEASE_MS
+from corral.session import read_session
+from corral.summary import summarize
 from tests.conftest import PAPER, ROOT
 from tests.integration.netns import (
     HELPER,

@@ -21,11 +21,11 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from agent.wire import Ack, decode
-from bridge.recover import RawMessage, RawScan, recover
-from bridge.replay import replay
-from bridge.report import write_report
-from bridge.session import read_session
-from bridge.summary import summarize
+from corral.recover import RawMessage, RawScan, recover
+from corral.replay import replay
+from corral.report import write_report
+from corral.session import read_session
+from corral.summary import summarize
 from tests.conftest import PAPER, ROOT
 from tests.integration.sessiontools import LOCKSTEP_S, client, hub, lockstep_session, run
 
@@ -50,7 +50,7 @@ def test_sigkill_loses_at_most_the_last_second_and_recover_rebuilds(
 
         router.subscribe("corral/paper/ack/recorder", on_ack)
         proc = subprocess.Popen(
-            [sys.executable, "-m", "agent.cli", "record", str(PAPER), "--set",
+            [sys.executable, "-m", "corral", "record", str(PAPER), "--set",
              f"duration_s={LOCKSTEP_S:g}", "--config", str(client_cfg), "--out", str(broken)],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT,
             env=dict(os.environ, PYTHONUNBUFFERED="1"))

@@ -15,11 +15,11 @@ from pathlib import Path
 import pytest
 
 from agent.bus import MemoryBus
-from agent.cli import main as corral_main
-from bridge.recorder import run_recorder
-from bridge.recover import RawMessage, RawScan
-from bridge.replay import read_meta, replay
-from bridge.session import SessionMeta, read_session
+from corral.cli import main as corral_main
+from corral.recorder import run_recorder
+from corral.recover import RawMessage, RawScan
+from corral.replay import read_meta, replay
+from corral.session import SessionMeta, read_session
 from tests.integration.sessiontools import client, hub, lockstep_session, run
 
 TIMEOUT_S = 30.0

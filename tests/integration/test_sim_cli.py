@@ -10,8 +10,8 @@ from typing import Any
 
 import pytest
 
-from agent.cli import main
-from bridge.session import read_session
+from corral.cli import main
+from corral.session import read_session
 from tests.conftest import PAPER, PLANAR, ROOT
 
 FIELDS = {"containment_error_final", "hull_distance_x", "hull_distance_eta", "settle_time_s",
@@ -75,7 +75,7 @@ def test_range_scenario_runs(tmp_path: Path) -> None:
 
 def test_sim_as_subprocess_with_report(tmp_path: Path) -> None:
     out = tmp_path / "r"
-    proc = subprocess.run([sys.executable, "-m", "agent.cli", "sim", str(PAPER), "--out", str(out),
+    proc = subprocess.run([sys.executable, "-m", "corral", "sim", str(PAPER), "--out", str(out),
                            "--duration", "3", "--report"], capture_output=True, text=True,
                           cwd=ROOT, timeout=120)
     assert proc.returncode == 0, proc.stderr

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from agent.cli import main
 from agent.wire import Presence, Telemetry
-from bridge.session import read_session
+from corral.cli import main
+from corral.session import read_session
 from tests.conftest import PAPER, ROOT
 from tests.integration.swarmtools import attach, processes
 
@@ -79,7 +79,7 @@ def test_restarted_agent_rejoins(tmp_path: Path) -> None:
 
 def test_ctrl_c_leaves_readable_session_and_no_child(tmp_path: Path) -> None:
     out = tmp_path / "cc"
-    proc = subprocess.Popen([sys.executable, "-m", "agent.cli", "swarm", str(PAPER), "--out",
+    proc = subprocess.Popen([sys.executable, "-m", "corral", "swarm", str(PAPER), "--out",
                              str(out), "--speed", "1", "--quiet"], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     log = out / "logs" / "clock.log"
@@ -100,7 +100,7 @@ def test_ctrl_c_leaves_readable_session_and_no_child(tmp_path: Path) -> None:
 
 def test_two_swarms_do_not_interfere(tmp_path: Path) -> None:
     def run(name: str) -> subprocess.Popen[bytes]:
-        return subprocess.Popen([sys.executable, "-m", "agent.cli", "swarm", str(PAPER),
+        return subprocess.Popen([sys.executable, "-m", "corral", "swarm", str(PAPER),
                                  "--set", f"swarm={name}", "--set", "duration_s=2",
                                  "--out", str(tmp_path / name), "--quiet"], cwd=ROOT)
 

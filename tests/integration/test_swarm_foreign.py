@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 
 from agent.bus import ZenohBus, ZenohOptions
-from agent.cli import main
-from bridge.summary import summarize
+from corral.cli import main
+from corral.summary import summarize
 from tests.conftest import PAPER
 from tests.foreign import bad_payloads
 from tests.integration.swarmtools import attach, processes

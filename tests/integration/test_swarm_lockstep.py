@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.cli import main
-from bridge.session import read_session
+from corral.cli import main
+from corral.session import read_session
 from tests.conftest import PAPER
 
 

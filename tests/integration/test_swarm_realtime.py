@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from agent.cli import main
+from corral.cli import main
 from tests.conftest import PAPER
 
 pytestmark = pytest.mark.slow

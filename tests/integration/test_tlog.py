@@ -19,11 +19,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from agent.bus import MemoryBus
 from agent.errors import SessionError
 from agent.wire import Telemetry
-from bridge.replay import replay
-from bridge.report import write_report
-from bridge.session import read_session
-from bridge.summary import summarize
-from bridge.tlog import import_tlog, read_tlog
+from corral.replay import replay
+from corral.report import write_report
+from corral.session import read_session
+from corral.summary import summarize
+from corral.tlog import import_tlog, read_tlog
 from sim_plant.vehicle_sim import Endpoint, SimConfig, VehicleSim
 from tests.integration.sessiontools import run
 

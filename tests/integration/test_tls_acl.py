@@ -21,9 +21,9 @@ from typing import Any
 
 import pytest
 
-from agent.router import CertSet, issue_certs, write_acl_config
 from agent.wire import Beacon, Telemetry
-from bridge.session import read_session
+from corral.router import CertSet, issue_certs, write_acl_config
+from corral.session import read_session
 from tests.conftest import PAPER, ROOT
 from tests.integration.netns import (
     CLI,

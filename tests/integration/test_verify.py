@@ -12,9 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from agent.cli import main as corral_main
-from bridge.recover import RawMessage, RawScan, RawWriter
-from bridge.verify import verify
+from corral.cli import main as corral_main
+from corral.recover import RawMessage, RawScan, RawWriter
+from corral.verify import verify
 from tests.conftest import PAPER
 from tests.integration.sessiontools import lockstep_session, run, sim_session
 

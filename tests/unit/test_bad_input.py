@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from agent.cli import main
+from corral.cli import main
 from tests.conftest import PAPER, ROOT
 
 CASES = {
@@ -70,7 +70,7 @@ def test_valid_scenario_check_prints_gains(capsys: pytest.CaptureFixture[str]) -
 
 def test_subprocess_bad_input_has_no_traceback() -> None:
     proc = subprocess.run(
-        [sys.executable, "-m", "agent.cli", "check", str(PAPER), "--set", "trigger.sigma=-1"],
+        [sys.executable, "-m", "corral", "check", str(PAPER), "--set", "trigger.sigma=-1"],
         capture_output=True, text=True, cwd=ROOT, timeout=60,
     )
     assert proc.returncode == 2

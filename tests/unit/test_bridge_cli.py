@@ -7,7 +7,7 @@ import socket
 
 import pytest
 
-from agent.cli import main
+from corral.cli import main
 from tests.conftest import ROOT
 
 QUAD = str(ROOT / "scenarios" / "quad-swarm.toml")

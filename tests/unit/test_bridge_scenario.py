@@ -8,8 +8,8 @@ import pytest
 
 from agent.errors import ScenarioError
 from agent.scenario import load_scenario
+from agent.vehicle import Lifecycle
 from agent.wire import LIFECYCLE_STATES
-from bridge.mavlink import Lifecycle
 from tests.conftest import ROOT
 
 QUAD = ROOT / "scenarios" / "quad-swarm.toml"

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from agent.cli import _err_text
+from corral.cli import _err_text
 
 
 def test_undefined_containment_error_is_said() -> None:

@@ -18,7 +18,7 @@ from mcap.reader import make_reader
 from agent import wire
 from agent.errors import SessionError
 from agent.wire import Ack, Beacon, ClockTick, LeaderState, Telemetry, TopologyEvent
-from bridge.session import SessionMeta, SessionWriter, read_session
+from corral.session import SessionMeta, SessionWriter, read_session
 
 META = SessionMeta(
     swarm="s1", clock="lockstep", scenario={"name": "t", "graphs": {"g": [[0, 1]]}, "k": 1.5},
@@ -235,7 +235,7 @@ def test_damaged_chunk_is_skipped(tmp_path: Path, full: Full) -> None:
 _CHILD = """
 import sys, time
 from agent.wire import Beacon
-from bridge.session import SessionWriter
+from corral.session import SessionWriter
 from tests.unit.test_session import META
 with SessionWriter(sys.argv[1], metadata=META, flush_interval_s=0.1) as out:
     for k in range(10**6):
@@ -274,7 +274,7 @@ def test_sigkilled_writer_loses_at_most_the_flush_interval(tmp_path: Path) -> No
 
 
 def test_chunk_records_are_the_mcap_librarys(tmp_path: Path) -> None:
-    """bridge.recover slices messages out of a chunk itself (for replay speed); every
+    """corral.recover slices messages out of a chunk itself (for replay speed); every
     record, field by field, is what mcap's own breakup_chunk gives, and a chunk cut
     short is an error, not fewer messages."""
     import dataclasses
@@ -283,7 +283,7 @@ def test_chunk_records_are_the_mcap_librarys(tmp_path: Path) -> None:
     from mcap.records import Chunk
     from mcap.stream_reader import StreamReader, breakup_chunk
 
-    from bridge.recover import _chunk_records
+    from corral.recover import _chunk_records
 
     path = tmp_path / "s.mcap"
     with SessionWriter(path, metadata=META, chunk_size=2048) as w:
@@ -314,7 +314,7 @@ def test_chunk_records_are_the_mcap_librarys(tmp_path: Path) -> None:
 
 
 def test_file_records_are_the_mcap_librarys(tmp_path: Path) -> None:
-    """bridge.recover reads a file's top-level records itself (one read per record): the
+    """corral.recover reads a file's top-level records itself (one read per record): the
     same records as mcap's StreamReader, message and summary indexes aside; a file cut
     anywhere, or one byte changed, raises rather than reading on."""
     import dataclasses
@@ -331,7 +331,7 @@ def test_file_records_are_the_mcap_librarys(tmp_path: Path) -> None:
     )
     from mcap.stream_reader import StreamReader
 
-    from bridge.recover import _file_records
+    from corral.recover import _file_records
 
     path = tmp_path / "s.mcap"
     with SessionWriter(path, metadata=META, chunk_size=2048) as w:
@@ -354,7 +354,7 @@ def test_file_records_are_the_mcap_librarys(tmp_path: Path) -> None:
     for cut in (len(raw) - 1, len(raw) - 9, len(raw) // 2, 20):
         with pytest.raises((McapError, EOFError)):
             list(_file_records(io.BytesIO(raw[:cut]), cut))
-    from bridge.recover import _chunk_records
+    from corral.recover import _chunk_records
 
     chunk = next(r for r in theirs if isinstance(r, Chunk))
     at = raw.index(chunk.data) + len(chunk.data) // 2

@@ -13,9 +13,9 @@ import pytest
 
 from agent import metrics
 from agent.wire import Beacon, LeaderState, Telemetry, TopologyEvent
-from bridge.report import write_report
-from bridge.session import SessionMeta, SessionWriter, read_session
-from bridge.summary import load_series, summarize, write_summary
+from corral.report import write_report
+from corral.session import SessionMeta, SessionWriter, read_session
+from corral.summary import load_series, summarize, write_summary
 
 DT = 0.01
 FOLLOWERS = ("F1", "F2", "F3", "F4")

@@ -21,7 +21,7 @@ from pathlib import Path
 from agent.bus import Bus
 from agent.errors import WireError
 from agent.wire import Ack, Dims, Presence, decode, decode_keyed, encode, key
-from bridge.session import SessionMeta, SessionWriter
+from corral.session import SessionMeta, SessionWriter
 
 __all__ = ["RecorderStats", "run_recorder"]
 

@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from agent import metrics
 from agent.errors import SessionError
 from agent.wire import Beacon, LeaderState, Telemetry, TopologyEvent
-from bridge.session import Session, SessionMeta, read_session
+from corral.session import Session, SessionMeta, read_session
 
 __all__ = [
     "Series",

@@ -11,7 +11,7 @@ record that cannot be parsed (a cut-off file ends in one).
 schemas, channels and messages in the same order.
 
 The same scan serves every reader here that needs the raw bytes rather than decoded
-records (:mod:`bridge.replay`, :mod:`bridge.foxglove`): records are translated into the
+records (:mod:`corral.replay`, :mod:`corral.foxglove`): records are translated into the
 small frozen types below, so ``mcap.records`` never leave this module.
 """
 
@@ -324,7 +324,7 @@ class RawScan:
 class RawWriter:
     """Writes an MCAP file from raw records: a context manager; leaving it finishes the
     file (summary and indexes), even on an exception. Schemas and channels are
-    registered on first use. Small zstd chunks, like :class:`bridge.session.SessionWriter`.
+    registered on first use. Small zstd chunks, like :class:`corral.session.SessionWriter`.
     Not thread-safe.
     """
 

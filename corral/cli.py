@@ -1,9 +1,9 @@
-"""The ``corral`` command line: the composition root.
+"""The ``corral`` command line (also ``python -m corral``): the composition root.
 
 Every subcommand is ``main(argv) -> int``: 0 on success, 2 with one line
-``error: ...`` on stderr for bad input (never a traceback), 130 on Ctrl-C. Packages
-``bridge`` and ``sim_plant`` are imported inside the subcommands that need them, so
-``agent`` never imports ``bridge`` at module level.
+``error: ...`` on stderr for bad input (never a traceback), 130 on Ctrl-C. Heavy
+modules (Zenoh, matplotlib, the MAVLink bridge) are imported inside the subcommands that
+need them, so ``corral check`` starts fast.
 """
 
 from __future__ import annotations
@@ -110,8 +110,8 @@ def _progress(total: int, enabled: bool) -> tuple[Callable[[int], None] | None, 
 
 def cmd_sim(args: argparse.Namespace) -> int:
     from agent.engine import Engine
-    from bridge.session import SessionMeta, SessionWriter
-    from bridge.summary import write_summary
+    from corral.session import SessionMeta, SessionWriter
+    from corral.summary import write_summary
 
     sc = _load(args)
     gains, _reports = _preflight(sc)
@@ -134,7 +134,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - t0
     summary = write_summary(session, out / "summary.json")
     if args.report:
-        from bridge.report import write_report
+        from corral.report import write_report
 
         write_report(session, out)
     if not args.quiet:
@@ -147,8 +147,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from bridge.report import write_report
-    from bridge.summary import write_summary
+    from corral.report import write_report
+    from corral.summary import write_summary
 
     target = Path(args.session)
     session = target / "session.mcap" if target.is_dir() else target
@@ -214,8 +214,8 @@ def cmd_record(args: argparse.Namespace) -> int:
     import signal
     import threading
 
-    from bridge.recorder import run_recorder
-    from bridge.session import SessionMeta
+    from corral.recorder import run_recorder
+    from corral.session import SessionMeta
 
     sc = _load(args)
     stop = threading.Event()
@@ -234,8 +234,8 @@ def _swarm_plants(sc: Scenario, items: list[str], clock: str | None) -> tuple[di
     """``--plant ID=URI`` (and ``--plant mavlink-sim``: a simulated vehicle for every
     follower not named otherwise) checked before anything starts; and the clock: realtime
     when any follower flies a vehicle, which runs on the wall clock."""
-    from agent.plant import scheme_of
-    from agent.swarm import MAVLINK_SIM
+    from agent.plant import open_plant, scheme_of
+    from corral.swarm import MAVLINK_SIM
 
     plants: dict[str, str] = {}
     every = False
@@ -260,9 +260,8 @@ def _swarm_plants(sc: Scenario, items: list[str], clock: str | None) -> tuple[di
                 raise CorralError(f"--plant {f.id}={uri}: a vehicle needs the scenario's [vehicle] "
                                   f"table and followers.{f.id}.altitude_m ({sc.source})")
             if uri != MAVLINK_SIM:
-                from bridge._mavlink_link import parse_uri
-
-                parse_uri(uri)  # a bad URI is an error before any process starts
+                open_plant(uri, f, sc.dt_s)  # not entered: a bad URI is an error before
+                #                              any process starts, and nothing connects
     if vehicles and clock == "lockstep":
         raise CorralError(f"--clock lockstep: {', '.join(vehicles)} fly vehicles, which run on "
                           f"the wall clock; use --clock realtime")
@@ -287,8 +286,8 @@ def cmd_fleet(args: argparse.Namespace) -> int:
 
 
 def cmd_swarm(args: argparse.Namespace) -> int:
-    from agent.swarm import run_swarm
-    from bridge.summary import write_summary
+    from corral.summary import write_summary
+    from corral.swarm import run_swarm
 
     sc = _load(args)
     _preflight(sc)
@@ -300,7 +299,7 @@ def cmd_swarm(args: argparse.Namespace) -> int:
                     progress=sys.stderr.isatty() and not args.quiet)
     summary = write_summary(res.session, out / "summary.json")
     if args.report:
-        from bridge.report import write_report
+        from corral.report import write_report
 
         write_report(res.session, out)
     if not args.quiet:
@@ -403,10 +402,10 @@ def _parser() -> argparse.ArgumentParser:
     add_zenoh_arguments(p)
     p.set_defaults(func=cmd_fleet)
 
-    from agent.router import add_parsers as router_parsers
+    from corral.router import add_parsers as router_parsers
 
     router_parsers(sub)  # corral router, corral certs
-    from bridge.cli_sessions import add_parsers as session_parsers
+    from corral.cli_sessions import add_parsers as session_parsers
 
     session_parsers(sub)  # corral replay, recover, import-tlog, foxglove
 

@@ -35,8 +35,8 @@ from typing import Final
 from agent import wire
 from agent.bus import Bus, Token
 from agent.errors import CorralError, SessionError, WireError
-from bridge.recover import RawMessage, RawMetadata, RawScan, ScanStatus
-from bridge.session import METADATA_NAME, SessionMeta
+from corral.recover import RawMessage, RawMetadata, RawScan, ScanStatus
+from corral.session import METADATA_NAME, SessionMeta
 
 __all__ = ["ReplayError", "ReplayStats", "corral_kind", "read_meta", "replay", "retarget"]
 

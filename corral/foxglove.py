@@ -27,7 +27,7 @@ unless told otherwise. The ``viz`` topics are never published on the bus: they a
 Corral keys.
 
 The schemas are generated from a table of the Foxglove types used
-(:mod:`bridge._foxglove_schemas`); ``tests/integration/test_foxglove.py`` checks them
+(:mod:`corral._foxglove_schemas`); ``tests/integration/test_foxglove.py`` checks them
 field by field against the definitions the ``foxglove-sdk`` package ships.
 """
 
@@ -53,8 +53,8 @@ from numpy.typing import NDArray
 from agent import wire
 from agent.bus import Bus
 from agent.errors import CorralError, SessionError, WireError
-from bridge._foxglove_schemas import FOXGLOVE_ENUMS, FOXGLOVE_TYPES, raw_schema, schema
-from bridge.recover import RawChannel, RawMessage, RawMetadata, RawScan, RawWriter
+from corral._foxglove_schemas import FOXGLOVE_ENUMS, FOXGLOVE_TYPES, raw_schema, schema
+from corral.recover import RawChannel, RawMessage, RawMetadata, RawScan, RawWriter
 
 if TYPE_CHECKING:
     from foxglove.websocket import ChannelView, Client, ServerListener

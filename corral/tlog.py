@@ -17,7 +17,7 @@ common period ``dt_s``: tick k holds each vehicle's newest sample at or before
 that tick). Records are :class:`~agent.wire.Telemetry` with ``u`` empty, ``eta`` equal
 to ``x`` (a flight has no observer), graph ``flight``, no weights; stamps are the
 tlog's wall-clock times, so the session's clock is ``realtime``. The Foxglove scene
-channels are added (:func:`bridge.foxglove.add_scene`).
+channels are added (:func:`corral.foxglove.add_scene`).
 
 pymavlink message objects never leave this module.
 """
@@ -34,8 +34,8 @@ from typing import Any, Final
 
 from agent.errors import SessionError
 from agent.wire import Telemetry
-from bridge.foxglove import add_scene
-from bridge.session import SessionMeta, SessionWriter
+from corral.foxglove import add_scene
+from corral.session import SessionMeta, SessionWriter
 
 __all__ = ["PositionSample", "TlogImport", "TlogStats", "import_tlog", "read_tlog"]
 

@@ -119,7 +119,7 @@ class SwarmProcesses:
                   "--clock", clock, "--config", str(self.client_cfg)]
         if speed:
             common += ["--speed", repr(speed)]
-        cli = [sys.executable, "-m", "agent.cli"]
+        cli = [sys.executable, "-m", "corral"]
         argv: dict[str, list[str]] = {}
         plants = dict(plants or {})
         sims = [f.id for f in sc.followers if plants.get(f.id) == MAVLINK_SIM]
@@ -236,7 +236,7 @@ def run_swarm(sc: Scenario, scenario_path: str, overrides: Sequence[str], out: P
                 sw.hub.subscribe(key(sc.swarm, "telemetry", sc.follower_ids[0]), on_realtime)
             with contextlib.ExitStack() as live:
                 if foxglove_port is not None:
-                    from bridge.foxglove import serve_live  # bridge: only when asked for
+                    from corral.foxglove import serve_live  # bridge: only when asked for
 
                     view = live.enter_context(serve_live(sw.hub, sc.swarm, foxglove_port,
                                                          position=sc.position))

@@ -287,7 +287,7 @@ class Session:
     were read (``problem`` says what was wrong); ``n_read`` counts decoded messages and
     ``n_undecodable`` the ones skipped (unknown schema or :class:`WireError`);
     ``n_foxglove`` the messages of Foxglove's well-known schemas (the derived scene
-    channels of :mod:`bridge.foxglove`), which are not Corral records and not read.
+    channels of :mod:`corral.foxglove`), which are not Corral records and not read.
     """
 
     path: Path
@@ -318,7 +318,7 @@ class _Collector:
     def message(self, schema: Schema | None, channel: Channel, msg: Message) -> None:
         kind = _KIND_OF_SCHEMA.get(schema.name) if schema is not None else None
         if kind is None and schema is not None and schema.name.startswith("foxglove."):
-            self.n_foxglove += 1  # derived scene channels (bridge.foxglove)
+            self.n_foxglove += 1  # derived scene channels (corral.foxglove)
             return
         if kind is None:
             self._skip(f"{channel.topic}: no corral schema")

@@ -1,4 +1,4 @@
-"""The JSON schemas of the Foxglove types :mod:`bridge.foxglove` writes.
+"""The JSON schemas of the Foxglove types :mod:`corral.foxglove` writes.
 
 Generated from a table of each type's fields in Foxglove's declaration order, following
 Foxglove's JSON conventions: ``time`` and ``duration`` are ``{sec, nsec}``, enums their
@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 from typing import Any, Final
 
-from bridge.recover import RawSchema
+from corral.recover import RawSchema
 
 __all__ = ["FOXGLOVE_ENUMS", "FOXGLOVE_TYPES", "raw_schema", "schema"]
 

@@ -23,8 +23,8 @@ from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
 from agent.errors import SessionError
-from bridge.session import read_session
-from bridge.summary import Series, load_series, summarize_session, summary_json
+from corral.session import read_session
+from corral.summary import Series, load_series, summarize_session, summary_json
 
 __all__ = ["write_report"]
 

@@ -1,7 +1,7 @@
 """The command line of recorded sessions: ``corral replay``, ``recover``, ``import-tlog``
 and ``foxglove``.
 
-:func:`add_parsers` adds the subcommands to ``corral``'s parser (agent/cli.py). Each
+:func:`add_parsers` adds the subcommands to ``corral``'s parser (corral/cli.py). Each
 subcommand's ``func(args) -> int`` returns 0 on success and raises
 :class:`~agent.errors.CorralError` for bad input (the CLI prints one line ``error: ...``
 and exits 2); ``replay --verify`` returns 1 when the recomputed outputs differ from the
@@ -40,7 +40,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         if args.foxglove or args.speed is not None or args.as_fast_as_possible or args.expect:
             raise CorralError("--verify runs offline: it takes no --speed, "
                               "--as-fast-as-possible, --expect or --foxglove")
-        from bridge.verify import verify
+        from corral.verify import verify
 
         report = verify(path, list(args.set or []))
         print(report.describe())
@@ -48,7 +48,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     speed = None if args.as_fast_as_possible else (1.0 if args.speed is None else args.speed)
     from agent.bus import ZenohBus, zenoh_options_from_args
     from agent.wire import key
-    from bridge.replay import read_meta, replay
+    from corral.replay import read_meta, replay
 
     if args.swarm is not None:
         try:
@@ -69,7 +69,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     try:
         with ZenohBus(zenoh_options_from_args(args)) as bus:
             if args.foxglove:
-                from bridge.foxglove import serve_live
+                from corral.foxglove import serve_live
 
                 with serve_live(bus, args.swarm or meta.swarm, args.port, host=args.host,
                                 position=meta.position) as view:
@@ -97,7 +97,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def cmd_recover(args: argparse.Namespace) -> int:
     """``corral recover BROKEN -o FIXED``."""
-    from bridge.recover import recover
+    from corral.recover import recover
 
     src = Path(args.broken)
     if not src.is_file():
@@ -110,7 +110,7 @@ def cmd_recover(args: argparse.Namespace) -> int:
 def cmd_import_tlog(args: argparse.Namespace) -> int:
     """``corral import-tlog FLIGHT.tlog -o SESSION.mcap``."""
     from agent.wire import key
-    from bridge.tlog import import_tlog
+    from corral.tlog import import_tlog
 
     names: dict[int, str] = {}
     for item in args.name or []:
@@ -137,7 +137,7 @@ def cmd_import_tlog(args: argparse.Namespace) -> int:
 
 def cmd_foxglove(args: argparse.Namespace) -> int:
     """``corral foxglove SESSION [-o OUT]``: add the Foxglove scene channels."""
-    from bridge.foxglove import add_scene
+    from corral.foxglove import add_scene
 
     path = _session_path(args.session)
     report = add_scene(path, Path(args.output) if args.output else None, args.rate)

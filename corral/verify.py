@@ -52,7 +52,7 @@ from agent.scenario import Scenario, apply_overrides, parse_override, scenario_f
 from agent.synthesis import synthesise_follower
 from agent.topology import active_graph_name, distances, stamp_ns
 from agent.wire import Beacon, ClockTick, LeaderState, Telemetry
-from bridge.session import Session, SessionMeta, read_session
+from corral.session import Session, SessionMeta, read_session
 from sim_plant.linear import zoh_discretise
 
 __all__ = [
