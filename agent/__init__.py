@@ -5,11 +5,14 @@ Modules (each lists its public names in ``__all__``): ``scenario`` (load and val
 ``coupling``, ``trigger``, ``observer``, ``topology``, ``engine`` (the in-process swarm),
 ``core`` (one agent's controller), ``wire`` (records and keys), ``bus`` (Zenoh and
 in-memory buses), ``plant`` (plant backends by URI scheme, found through entry points),
-``runtime`` (agents and the clock on a bus), ``metrics``, ``generate``, ``errors``.
+``runtime`` (agents and the clock on a bus), ``inbox`` (what bus callbacks hand to an
+agent's loop), ``lockstep`` and ``realtime`` (the two clocks' protocols),
+``metrics``, ``generate``, ``errors``.
 Imports ``sim_plant`` only, in any form.
 """
 
 __all__ = [
-    "bus", "core", "coupling", "engine", "errors", "generate", "graph", "metrics",
-    "observer", "plant", "runtime", "scenario", "synthesis", "topology", "trigger", "wire",
+    "bus", "core", "coupling", "engine", "errors", "generate", "graph", "inbox", "lockstep",
+    "metrics", "observer", "plant", "realtime", "runtime", "scenario", "synthesis", "topology",
+    "trigger", "wire",
 ]

@@ -14,23 +14,27 @@ adds a backend (a Crazyflie, a ROS 2 node) by declaring one in its own package::
 This module names no backend but its own linear one; an unknown scheme lists the schemes
 installed.
 
-A plant on the wall clock (a vehicle) has a lifecycle the runtime drives around the
-control loop: entering connects; :meth:`Plant.prepare` makes it ready to be commanded
-(arm, take off) before the follower joins the swarm; :meth:`Plant.engage` hands it to the
-controller when the run starts; :meth:`Plant.hold`, :meth:`Plant.land` and
-:meth:`Plant.kill` take it back (failsafes, operator commands); :meth:`Plant.finish` ends
-the flight; leaving the context leaves it holding or landing. The linear backend
-implements them all as nothing.
+Every plant is a :class:`Plant`: its state, an input held over a period, whether it runs
+on the wall clock, and a context manager (entering connects, leaving leaves it safe). A
+plant on the wall clock (a vehicle) is also a :class:`VehiclePlant`, with a lifecycle the
+runtime drives around the control loop: :meth:`VehiclePlant.prepare` makes it ready to be
+commanded (arm, take off) before the follower joins the swarm;
+:meth:`VehiclePlant.engage` hands it to the controller when the run starts;
+:meth:`VehiclePlant.hold`, :meth:`VehiclePlant.land` and :meth:`VehiclePlant.kill` take
+it back (failsafes, operator commands); :meth:`VehiclePlant.finish` ends the flight;
+leaving the context leaves it holding or landing. The runtime asks one question,
+:func:`vehicle_of`: ``wall_clock`` says whether a plant is a vehicle, and a plant that says
+so must implement :class:`VehiclePlant`. The linear backend is no vehicle and implements
+none of it.
 """
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from types import TracebackType
-from typing import Protocol, Self
+from typing import Protocol, Self, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -40,8 +44,8 @@ from agent.scenario import FollowerSpec
 from agent.wire import Record, VehicleState
 from sim_plant.linear import LinearPlant
 
-__all__ = ["PLANT_GROUP", "LinearBackend", "Plant", "PlantPort", "open_linear", "open_plant",
-           "plant_schemes", "scheme_of"]
+__all__ = ["PLANT_GROUP", "LinearBackend", "Plant", "PlantPort", "VehiclePlant", "check_input",
+           "open_linear", "open_plant", "plant_schemes", "scheme_of", "vehicle_of"]
 
 Arr = NDArray[np.float64]
 
@@ -72,17 +76,13 @@ class PlantPort:
 
 
 class Plant(Protocol):
-    """What a follower's loop needs from its plant. Called from that loop only."""
+    """What a follower's loop needs from every plant. Called from that loop only."""
 
     @property
     def wall_clock(self) -> bool:
-        """True for a plant that runs on wall time (a vehicle): it needs the realtime
-        clock, and the runtime's failsafes (bus lost, operator commands) apply to it."""
-        ...
-
-    @property
-    def engaged(self) -> bool:
-        """Whether :meth:`apply` is in command (False once held, landing or done)."""
+        """True for a plant that runs on wall time (a vehicle, a :class:`VehiclePlant`): it
+        needs the realtime clock, and the runtime's failsafes (bus lost, operator
+        commands) apply to it."""
         ...
 
     def state(self) -> Arr:
@@ -90,17 +90,40 @@ class Plant(Protocol):
         ...
 
     def apply(self, u: Arr) -> None:
-        """Hold input u (m,) over the current period, which then ends."""
+        """Hold input u (m,) over the current period, which then ends. A plant that is no
+        vehicle is given only finite inputs (the runtime checks, :func:`check_input`)."""
+        ...
+
+    def close(self) -> None:
+        """Leave the plant safe (for a vehicle: holding or landing)."""
+        ...
+
+    def __enter__(self) -> Self: ...
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None: ...
+
+
+@runtime_checkable
+class VehiclePlant(Plant, Protocol):
+    """A plant on the wall clock (``wall_clock`` True): a vehicle with a lifecycle, driven
+    by the runtime around the control loop. Called from the follower's loop only; the
+    blocking steps say so. :meth:`Plant.apply` checks its input itself (a bad one holds,
+    never sent)."""
+
+    @property
+    def engaged(self) -> bool:
+        """Whether :meth:`apply` is in command (False once held, landing or done)."""
         ...
 
     def await_fresh(self, after_ns: int, timeout_s: float) -> int | None:
         """Wait up to ``timeout_s`` for a state newer than the last :meth:`state` gave that
-        arrived at or after wall time ``after_ns`` (a vehicle's next telemetry): the wall
-        time (ns) it arrived, or None. At once (now) for a plant that :meth:`apply` steps."""
+        arrived at or after wall time ``after_ns`` (the vehicle's next telemetry): the
+        wall time (ns) it arrived, or None. Blocks (at most ``timeout_s``)."""
         ...
 
     def prepare(self) -> None:
-        """Make the plant ready to be commanded (a vehicle: arm and take off). Blocks."""
+        """Make the plant ready to be commanded (arm and take off). Blocks."""
         ...
 
     def engage(self) -> None:
@@ -123,42 +146,34 @@ class Plant(Protocol):
         """The run is over: land, and wait until landed. Blocks."""
         ...
 
-    def close(self) -> None:
-        """Leave the plant safe (for a vehicle: holding or landing)."""
-        ...
 
-    def __enter__(self) -> Self: ...
+def vehicle_of(plant: Plant) -> VehiclePlant | None:
+    """``plant`` as a vehicle if it runs on the wall clock, else None: the one way the
+    runtime tells a vehicle. Raises PlantError for a wall-clock plant that is no
+    :class:`VehiclePlant` (a backend's bug: the runtime could not take it back)."""
+    if not plant.wall_clock:
+        return None
+    if not isinstance(plant, VehiclePlant):
+        raise PlantError(f"plant {type(plant).__name__} runs on the wall clock but is no "
+                         f"VehiclePlant (it lacks prepare, engage, hold, land, kill or finish)")
+    return plant
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None: ...
+
+def check_input(agent_id: str, u: Arr) -> None:
+    """Raise PlantError unless every component of the input u (m,) is finite (what the
+    runtime checks before :meth:`Plant.apply` on a plant that is no vehicle)."""
+    if not np.all(np.isfinite(u)):
+        raise PlantError(f"{agent_id}: controller output is not finite ({u.tolist()}); "
+                         f"not applied")
 
 
 class LinearBackend:
     """``linear:`` -- the follower's ``x' = A x + B u`` simulated in-process."""
 
     wall_clock = False
-    engaged = True
 
     def __init__(self, spec: FollowerSpec, dt_s: float) -> None:
         self._plant = LinearPlant(spec.A, spec.B, dt_s, spec.x0)
-
-    def prepare(self) -> None:
-        pass
-
-    def engage(self) -> None:
-        pass
-
-    def hold(self, reason: str) -> None:
-        pass
-
-    def land(self, reason: str) -> None:
-        pass
-
-    def kill(self, reason: str) -> None:
-        pass
-
-    def finish(self) -> None:
-        pass
 
     def state(self) -> Arr:
         x = self._plant.x
@@ -168,9 +183,6 @@ class LinearBackend:
 
     def apply(self, u: Arr) -> None:
         self._plant.step(u)
-
-    def await_fresh(self, after_ns: int, timeout_s: float) -> int | None:
-        return time.time_ns()
 
     def close(self) -> None:
         pass

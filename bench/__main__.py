@@ -233,11 +233,11 @@ def bench_latency(quick: bool) -> list[dict[str, Any]]:
 
 _BARE_LOOP = """
 import sys, time
-from agent.runtime import _sleep_until
+from agent.realtime import sleep_until
 period, n = 10_000_000, int(sys.argv[1])
 epoch = time.time_ns() + 100_000_000
 for k in range(n):
-    _sleep_until(epoch + k * period)
+    sleep_until(epoch + k * period)
     print(time.time_ns() - (epoch + k * period), flush=True)
 """
 

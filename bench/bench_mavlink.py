@@ -14,10 +14,10 @@ A worker is a follower loop without Zenoh: each period it reads the newest telem
 ``plant.state()``, computes a velocity setpoint (a proportional law towards a point on a
 small circle) and sends it with ``plant.apply(u)``. ``loop="telemetry"`` runs a period per
 fresh LOCAL_POSITION_NED (it waits on the link's condition variable): the bridge's own
-latency. ``loop="runtime"`` runs as ``agent.runtime`` runs a vehicle follower: on a 50 Hz
+latency. ``loop="runtime"`` runs as ``agent.realtime`` runs a vehicle follower: on a 50 Hz
 wall clock, each period opening half a period before it is due and running on the first
 LOCAL_POSITION_NED newer than the last one used (at most half a period after it is due;
-``agent.runtime.VehiclePeriods``, which centres the window on where positions arrive). Sleeping until the period is due and reading
+``agent.realtime.VehiclePeriods``, which centres the window on where positions arrive). Sleeping until the period is due and reading
 whatever is newest -- how the runtime ran before -- puts the phase between the vehicle's
 clock and the follower's, up to a whole period, into the latency.
 
@@ -179,7 +179,7 @@ def _fly(plant: MavlinkPlant, loop: str, t0_ns: int, end_ns: int) -> dict[str, A
     window ``[t0_ns, end_ns)``. Runs on the calling thread; bounded by ``end_ns``."""
     import numpy as np
 
-    from agent.runtime import VehiclePeriods, _sleep_until
+    from agent.realtime import VehiclePeriods, sleep_until
 
     link = plant.link
     probe = _probe(link)
@@ -200,10 +200,10 @@ def _fly(plant: MavlinkPlant, loop: str, t0_ns: int, end_ns: int) -> dict[str, A
 
             if not link.wait(newer, min(0.1, (end_ns - now) / 1e9)):
                 continue
-        else:  # as agent.runtime._follower_realtime runs a vehicle follower's period
+        else:  # as agent.realtime.follower_realtime runs a vehicle follower's period
             k += 1
             due = start_ns + k * PERIOD_NS
-            _sleep_until(periods.opens(due))
+            sleep_until(periods.opens(due))
             periods.wait(plant, due)
         if sent0 is None and time.time_ns() >= t0_ns:
             sent0 = probe.setpoints
@@ -390,7 +390,7 @@ def measure(vehicles: int, window_s: float, host: str = "processes",
             loop: str = "telemetry") -> dict[str, Any]:
     """One row: ``vehicles`` simulated vehicles through the bridge for ``window_s`` wall
     seconds. Blocks for about ``window_s`` + 15 s; every child is gone on return."""
-    from agent.runtime import _sleep_until
+    from agent.realtime import sleep_until
 
     load1 = os.getloadavg()[0]
     started = time.monotonic()
@@ -420,9 +420,9 @@ def measure(vehicles: int, window_s: float, host: str = "processes",
         for w in workers:
             w.send(f"go {t0_ns} {end_ns}\n")
         pids = [sim.proc.pid] + [w.proc.pid for w in workers]
-        _sleep_until(t0_ns)
+        sleep_until(t0_ns)
         cpu0 = [cpu_s(pid) for pid in pids]
-        _sleep_until(end_ns)
+        sleep_until(end_ns)
         cpu1 = [cpu_s(pid) for pid in pids]
         deadline = time.monotonic() + EXIT_TIMEOUT_S
         results: list[dict[str, Any]] = []

@@ -48,7 +48,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agent.errors import PlantError
-from agent.plant import PlantPort
+from agent.plant import PlantPort, VehiclePlant
 from agent.scenario import FollowerSpec, VehicleSpec
 from agent.vehicle import FLYING, TRANSITIONS, Lifecycle, wall_limit_s
 from agent.wire import Lifecycle as LifecycleRecord
@@ -91,8 +91,9 @@ def open_mavlink_plant(uri: str, spec: FollowerSpec, dt_s: float,
     return MavlinkPlant(parse_uri(uri), spec, dt_s, port or PlantPort(agent_id=spec.id))
 
 
-class MavlinkPlant:
-    """One follower's vehicle over MAVLink (see the module docstring)."""
+class MavlinkPlant(VehiclePlant):
+    """One follower's vehicle over MAVLink (see the module docstring): a
+    :class:`~agent.plant.VehiclePlant`."""
 
     wall_clock = True
 

@@ -185,7 +185,7 @@ def test_geofence_stops_the_vehicle_at_the_fence() -> None:
 
 
 def test_await_fresh_is_the_next_position_and_only_that() -> None:
-    """A vehicle follower's period runs on the next LOCAL_POSITION_NED (agent.runtime,
+    """A vehicle follower's period runs on the next LOCAL_POSITION_NED (agent.realtime,
     VehiclePeriods): await_fresh gives its arrival once one newer than state()'s has
     come, and nothing while the vehicle says nothing."""
     with engaged() as r:

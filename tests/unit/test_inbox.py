@@ -7,7 +7,7 @@ import json
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.runtime import Inbox
+from agent.inbox import Inbox
 from agent.wire import Beacon, Dims, encode
 from tests.foreign import bad_payloads
 

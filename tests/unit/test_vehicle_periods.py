@@ -1,10 +1,10 @@
-"""A vehicle follower's periods lock onto its vehicle's positions (agent.runtime)."""
+"""A vehicle follower's periods lock onto its vehicle's positions (agent.realtime)."""
 
 from __future__ import annotations
 
 import random
 
-from agent.runtime import VehiclePeriods
+from agent.realtime import VehiclePeriods
 
 PERIOD = 20_000_000  # 50 Hz
 
