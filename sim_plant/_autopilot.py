@@ -17,6 +17,9 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum
+from typing import Final
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim_plant._params import ParamTable
 from sim_plant._personality import (
@@ -28,12 +31,22 @@ from sim_plant._personality import (
     ModeSpec,
     Personality,
 )
+from sim_plant.mavlink_vocabulary import copter_mode
 from sim_plant.multirotor import Multirotor, MultirotorState, Vec3
 
 __all__ = ["Autopilot", "PositionTarget", "SetpointOutcome"]
 
-ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
-SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
+ACCEPTED: Final[int] = mavlink.MAV_RESULT_ACCEPTED
+DENIED: Final[int] = mavlink.MAV_RESULT_DENIED
+UNSUPPORTED: Final[int] = mavlink.MAV_RESULT_UNSUPPORTED
+FAILED: Final[int] = mavlink.MAV_RESULT_FAILED
+SEV_CRITICAL: Final[int] = mavlink.MAV_SEVERITY_CRITICAL
+SEV_WARNING: Final[int] = mavlink.MAV_SEVERITY_WARNING
+SEV_INFO: Final[int] = mavlink.MAV_SEVERITY_INFO
+_ON_GROUND: Final[int] = mavlink.MAV_LANDED_STATE_ON_GROUND
+_IN_AIR: Final[int] = mavlink.MAV_LANDED_STATE_IN_AIR
+_TAKING_OFF: Final[int] = mavlink.MAV_LANDED_STATE_TAKEOFF
+_LANDING: Final[int] = mavlink.MAV_LANDED_STATE_LANDING
 LAND_DETECT_S = 1.0  # ArduCopter's land detector needs about a second on the ground
 HOLD_CAPTURE_M_S = 0.1  # braking ends, and position hold starts, below this speed
 ACCEL_Z_M_S2 = 2.5
@@ -146,14 +159,14 @@ class Autopilot:
 
     @property
     def landed_state(self) -> int:
-        """MAV_LANDED_STATE: 1 on ground, 2 in air, 3 taking off, 4 landing."""
+        """MAV_LANDED_STATE: on ground, in air, taking off, landing."""
         beh = self.mode.behaviour
         if self.landed or not self.armed:
-            return 1
+            return _ON_GROUND
         if beh is Behaviour.LAND or (beh is Behaviour.RTL and self._rtl_phase >= 2):
-            return 4
+            return _LANDING
         taking_off = self._sub is _Sub.TAKEOFF or self.mode.behaviour is Behaviour.TAKEOFF
-        return 3 if taking_off else 2
+        return _TAKING_OFF if taking_off else _IN_AIR
 
     def params_changed(self) -> None:
         self._limits = self._pers.limits(self._params)
@@ -371,7 +384,8 @@ class Autopilot:
         else:
             self._text(SEV_CRITICAL, "Fence Breached")
             action = int(self._params.get("FENCE_ACTION"))
-            code = rtl if action not in (0, 2, 4) else {0: None, 2: land, 4: 17}[action]
+            brake = copter_mode("BRAKE")
+            code = rtl if action not in (0, 2, 4) else {0: None, 2: land, 4: brake}[action]
         spec = pers.mode(code) if code is not None else None
         if spec is not None:
             self._enter(spec)

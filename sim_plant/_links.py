@@ -24,14 +24,15 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from sim_plant._errors import SimConfigError
 from sim_plant._telemetry import Streams
+from sim_plant.mavlink_vocabulary import signing_timestamp
 
 __all__ = ["Endpoint", "Link", "Transport"]
 
 _LOG = logging.getLogger(__name__)
 MAX_BACKLOG_BYTES = 1 << 20
 MAX_UDP_PEERS = 16
-_SIGNING_EPOCH_S = 1420070400  # 2015-01-01, MAVLink 2 signing timestamps count from here
-_UNSIGNED_OK = frozenset({0, 109})  # HEARTBEAT, RADIO_STATUS may arrive unsigned
+# may arrive unsigned on a signed link (as ArduPilot accepts them)
+_UNSIGNED_OK = frozenset({mavlink2.MAVLINK_MSG_ID_HEARTBEAT, mavlink2.MAVLINK_MSG_ID_RADIO_STATUS})
 
 
 @dataclass(frozen=True)
@@ -78,14 +79,14 @@ class Link:
         self.name = name
         self.streams = streams
         self._sender = sender
-        self.mav = mavlink2.MAVLink(self, sysid, 1)
+        self.mav = mavlink2.MAVLink(self, sysid, mavlink2.MAV_COMP_ID_AUTOPILOT1)
         self.mav.robust_parsing = True
         if signing_key is not None:
             sig = self.mav.signing
             sig.secret_key = signing_key
             sig.sign_outgoing = True
             sig.link_id = link_id & 0xFF
-            sig.timestamp = int((time.time() - _SIGNING_EPOCH_S) * 1e5)
+            sig.timestamp = signing_timestamp(time.time())
             sig.allow_unsigned_callback = lambda _mav, msg_id: msg_id in _UNSIGNED_OK
 
     def write(self, data: bytes) -> None:

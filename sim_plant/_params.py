@@ -15,6 +15,8 @@ import struct
 from dataclasses import dataclass
 from enum import Enum
 
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
 from sim_plant._errors import SimConfigError
 
 __all__ = ["ParamEncoding", "ParamSpec", "ParamTable", "ParamType"]
@@ -23,10 +25,10 @@ __all__ = ["ParamEncoding", "ParamSpec", "ParamTable", "ParamType"]
 class ParamType(Enum):
     """MAVLink MAV_PARAM_TYPE values used here."""
 
-    INT8 = 2
-    INT16 = 4
-    INT32 = 6
-    REAL32 = 9
+    INT8 = mavlink.MAV_PARAM_TYPE_INT8
+    INT16 = mavlink.MAV_PARAM_TYPE_INT16
+    INT32 = mavlink.MAV_PARAM_TYPE_INT32
+    REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
 
 
 class ParamEncoding(Enum):

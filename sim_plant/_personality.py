@@ -2,7 +2,8 @@
 
 ArduCopter's ``custom_mode`` is the mode number (0 STABILIZE, 4 GUIDED, 9 LAND ...).
 PX4's is ``main_mode << 16 | sub_mode << 24`` (POSCTL 0x00030000, OFFBOARD 0x00060000,
-AUTO.LOITER 0x03040000, AUTO.LAND 0x06040000 ...).
+AUTO.LOITER 0x03040000, AUTO.LAND 0x06040000 ...). Both come from
+:mod:`sim_plant.mavlink_vocabulary`: a mode is named here, its number looked up there.
 
 Each mode maps to one of a few simulated :class:`Behaviour` s; the autopilot only knows
 behaviours. The tables are data: nothing here has state.
@@ -13,7 +14,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import Enum
 
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
 from sim_plant._params import ParamEncoding, ParamSpec, ParamTable, ParamType
+from sim_plant.mavlink_vocabulary import copter_mode, px4_mode
 
 __all__ = [
     "ARDUCOPTER",
@@ -24,11 +28,6 @@ __all__ = [
     "ModeSpec",
     "Personality",
 ]
-
-MAV_AUTOPILOT_ARDUPILOTMEGA = 3
-MAV_AUTOPILOT_PX4 = 12
-MAV_RESULT_FAILED = 4
-MAV_RESULT_TEMPORARILY_REJECTED = 1
 
 
 class Behaviour(Enum):
@@ -147,23 +146,34 @@ class Personality:
 
 _B = Behaviour
 
+
+def _copter(name: str, behaviour: Behaviour, can_arm: bool,
+            selectable_armed: bool = True) -> ModeSpec:
+    return ModeSpec(copter_mode(name), name, behaviour, can_arm, selectable_armed)
+
+
+def _px4(name: str, behaviour: Behaviour, can_arm: bool,
+         selectable_armed: bool = True) -> ModeSpec:
+    return ModeSpec(px4_mode(name), name, behaviour, can_arm, selectable_armed)
+
+
 ARDUCOPTER = Personality(
     name="arducopter",
-    autopilot=MAV_AUTOPILOT_ARDUPILOTMEGA,
+    autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
     modes=(
-        ModeSpec(0, "STABILIZE", _B.MANUAL, can_arm=True),
-        ModeSpec(1, "ACRO", _B.MANUAL, can_arm=True),
-        ModeSpec(2, "ALT_HOLD", _B.MANUAL, can_arm=True),
-        ModeSpec(3, "AUTO", _B.HOLD, can_arm=False, selectable_armed=False),
-        ModeSpec(4, "GUIDED", _B.GUIDED, can_arm=True),
-        ModeSpec(5, "LOITER", _B.HOLD, can_arm=True),
-        ModeSpec(6, "RTL", _B.RTL, can_arm=False),
-        ModeSpec(7, "CIRCLE", _B.HOLD, can_arm=False),
-        ModeSpec(9, "LAND", _B.LAND, can_arm=False),
-        ModeSpec(16, "POSHOLD", _B.HOLD, can_arm=True),
-        ModeSpec(17, "BRAKE", _B.HOLD, can_arm=False),
+        _copter("STABILIZE", _B.MANUAL, can_arm=True),
+        _copter("ACRO", _B.MANUAL, can_arm=True),
+        _copter("ALT_HOLD", _B.MANUAL, can_arm=True),
+        _copter("AUTO", _B.HOLD, can_arm=False, selectable_armed=False),
+        _copter("GUIDED", _B.GUIDED, can_arm=True),
+        _copter("LOITER", _B.HOLD, can_arm=True),
+        _copter("RTL", _B.RTL, can_arm=False),
+        _copter("CIRCLE", _B.HOLD, can_arm=False),
+        _copter("LAND", _B.LAND, can_arm=False),
+        _copter("POSHOLD", _B.HOLD, can_arm=True),
+        _copter("BRAKE", _B.HOLD, can_arm=False),
     ),
-    boot_mode=0,
+    boot_mode=copter_mode("STABILIZE"),
     params=(
         ParamSpec("MAV_SYSID", ParamType.INT16, 1, 1, 255),
         ParamSpec("GUID_TIMEOUT", ParamType.REAL32, 3.0, 0.1, 5.0),
@@ -183,37 +193,33 @@ ARDUCOPTER = Personality(
     ),
     encoding=ParamEncoding.C_CAST,
     sysid_param="MAV_SYSID",
-    arm_denied_result=MAV_RESULT_FAILED,
+    arm_denied_result=mavlink.MAV_RESULT_FAILED,
     is_px4=False,
     default_rates_hz=(),
 )
 
 
-def _px4(main: int, sub: int = 0) -> int:
-    return (main << 16) | (sub << 24)
-
-
-PX4_POSCTL = _px4(3)
-PX4_OFFBOARD = _px4(6)
-PX4_AUTO_LOITER = _px4(4, 3)
-PX4_AUTO_TAKEOFF = _px4(4, 2)
-PX4_AUTO_LAND = _px4(4, 6)
+PX4_POSCTL = px4_mode("POSCTL")
+PX4_OFFBOARD = px4_mode("OFFBOARD")
+PX4_AUTO_LOITER = px4_mode("AUTO.LOITER")
+PX4_AUTO_TAKEOFF = px4_mode("AUTO.TAKEOFF")
+PX4_AUTO_LAND = px4_mode("AUTO.LAND")
 
 PX4 = Personality(
     name="px4",
-    autopilot=MAV_AUTOPILOT_PX4,
+    autopilot=mavlink.MAV_AUTOPILOT_PX4,
     modes=(
-        ModeSpec(_px4(1), "MANUAL", _B.MANUAL, can_arm=True),
-        ModeSpec(_px4(2), "ALTCTL", _B.MANUAL, can_arm=True),
-        ModeSpec(PX4_POSCTL, "POSCTL", _B.HOLD, can_arm=True),
-        ModeSpec(PX4_AUTO_LOITER, "AUTO.LOITER", _B.HOLD, can_arm=True),
-        ModeSpec(PX4_AUTO_TAKEOFF, "AUTO.TAKEOFF", _B.TAKEOFF, can_arm=True),
-        ModeSpec(_px4(4, 4), "AUTO.MISSION", _B.HOLD, can_arm=False, selectable_armed=False),
-        ModeSpec(_px4(4, 5), "AUTO.RTL", _B.RTL, can_arm=False),
-        ModeSpec(PX4_AUTO_LAND, "AUTO.LAND", _B.LAND, can_arm=False),
-        ModeSpec(_px4(5), "ACRO", _B.MANUAL, can_arm=True),
-        ModeSpec(PX4_OFFBOARD, "OFFBOARD", _B.OFFBOARD, can_arm=True),
-        ModeSpec(_px4(7), "STABILIZED", _B.MANUAL, can_arm=True),
+        _px4("MANUAL", _B.MANUAL, can_arm=True),
+        _px4("ALTCTL", _B.MANUAL, can_arm=True),
+        _px4("POSCTL", _B.HOLD, can_arm=True),
+        _px4("AUTO.LOITER", _B.HOLD, can_arm=True),
+        _px4("AUTO.TAKEOFF", _B.TAKEOFF, can_arm=True),
+        _px4("AUTO.MISSION", _B.HOLD, can_arm=False, selectable_armed=False),
+        _px4("AUTO.RTL", _B.RTL, can_arm=False),
+        _px4("AUTO.LAND", _B.LAND, can_arm=False),
+        _px4("ACRO", _B.MANUAL, can_arm=True),
+        _px4("OFFBOARD", _B.OFFBOARD, can_arm=True),
+        _px4("STABILIZED", _B.MANUAL, can_arm=True),
     ),
     boot_mode=PX4_AUTO_LOITER,
     params=(
@@ -236,10 +242,16 @@ PX4 = Personality(
     ),
     encoding=ParamEncoding.BYTEWISE,
     sysid_param="MAV_SYS_ID",
-    arm_denied_result=MAV_RESULT_TEMPORARILY_REJECTED,
+    arm_denied_result=mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
     is_px4=True,
     # PX4 streams a default set on every link (its "normal" mavlink mode, abridged).
-    default_rates_hz=((1, 1.0), (30, 10.0), (32, 10.0), (33, 5.0), (245, 1.0)),
+    default_rates_hz=(
+        (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 1.0),
+        (mavlink.MAVLINK_MSG_ID_ATTITUDE, 10.0),
+        (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10.0),
+        (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 5.0),
+        (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 1.0),
+    ),
 )
 
 PERSONALITIES = {p.name: p for p in (ARDUCOPTER, PX4)}

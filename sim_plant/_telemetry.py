@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Final
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -32,9 +32,17 @@ __all__ = [
 
 MAX_RATE_HZ = 200.0
 EARTH_RADIUS_M = 6378137.0
-HEARTBEAT, SYS_STATUS, GPS_RAW_INT, ATTITUDE = 0, 1, 24, 30
-LOCAL_POSITION_NED, GLOBAL_POSITION_INT, VFR_HUD = 32, 33, 74
-AUTOPILOT_VERSION, EKF_STATUS_REPORT, HOME_POSITION, EXTENDED_SYS_STATE = 148, 193, 242, 245
+HEARTBEAT: Final[int] = mavlink2.MAVLINK_MSG_ID_HEARTBEAT
+SYS_STATUS: Final[int] = mavlink2.MAVLINK_MSG_ID_SYS_STATUS
+GPS_RAW_INT: Final[int] = mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT
+ATTITUDE: Final[int] = mavlink2.MAVLINK_MSG_ID_ATTITUDE
+LOCAL_POSITION_NED: Final[int] = mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+GLOBAL_POSITION_INT: Final[int] = mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+VFR_HUD: Final[int] = mavlink2.MAVLINK_MSG_ID_VFR_HUD
+AUTOPILOT_VERSION: Final[int] = mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+EKF_STATUS_REPORT: Final[int] = mavlink2.MAVLINK_MSG_ID_EKF_STATUS_REPORT
+HOME_POSITION: Final[int] = mavlink2.MAVLINK_MSG_ID_HOME_POSITION
+EXTENDED_SYS_STATE: Final[int] = mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
 STREAMABLE = frozenset(
     {
         HEARTBEAT,
@@ -52,32 +60,52 @@ STREAMABLE = frozenset(
 REQUESTABLE = STREAMABLE | {AUTOPILOT_VERSION}
 # REQUEST_DATA_STREAM stream ids (MAV_DATA_STREAM) -> messages, as ArduCopter groups them.
 STREAM_GROUPS: dict[int, frozenset[int]] = {
-    2: frozenset({SYS_STATUS, GPS_RAW_INT, EXTENDED_SYS_STATE}),
-    6: frozenset({GLOBAL_POSITION_INT, LOCAL_POSITION_NED}),
-    10: frozenset({ATTITUDE}),
-    11: frozenset({VFR_HUD}),
-    12: frozenset({EKF_STATUS_REPORT}),
+    mavlink2.MAV_DATA_STREAM_EXTENDED_STATUS: frozenset(
+        {SYS_STATUS, GPS_RAW_INT, EXTENDED_SYS_STATE}
+    ),
+    mavlink2.MAV_DATA_STREAM_POSITION: frozenset({GLOBAL_POSITION_INT, LOCAL_POSITION_NED}),
+    mavlink2.MAV_DATA_STREAM_EXTRA1: frozenset({ATTITUDE}),
+    mavlink2.MAV_DATA_STREAM_EXTRA2: frozenset({VFR_HUD}),
+    mavlink2.MAV_DATA_STREAM_EXTRA3: frozenset({EKF_STATUS_REPORT}),
 }
-STREAM_GROUPS[0] = frozenset().union(*STREAM_GROUPS.values())
+STREAM_GROUPS[mavlink2.MAV_DATA_STREAM_ALL] = frozenset().union(*STREAM_GROUPS.values())
 
 _SENSORS = (
-    1
-    | 2
-    | 4
-    | 8
-    | 32  # gyro, accel, mag, baro, GPS
-    | 1024
-    | 2048
-    | 4096
-    | 8192
-    | 16384
-    | 32768  # rate, attitude, yaw, z, xy, motors
-    | 0x200000  # AHRS
+    mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mavlink2.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | mavlink2.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | mavlink2.MAV_SYS_STATUS_SENSOR_GPS
+    | mavlink2.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | mavlink2.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | mavlink2.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | mavlink2.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | mavlink2.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | mavlink2.MAV_SYS_STATUS_AHRS
 )
-_NEEDS_EKF = 32 | 16384 | 0x200000
-_PREARM = 0x10000000
-_EKF_READY_FLAGS = 0x001 | 0x002 | 0x004 | 0x008 | 0x010 | 0x020 | 0x100 | 0x200
-_EKF_INIT_FLAGS = 0x001 | 0x004 | 0x020 | 0x080  # attitude, vert vel/pos, const-pos mode
+_NEEDS_EKF = (
+    mavlink2.MAV_SYS_STATUS_SENSOR_GPS
+    | mavlink2.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | mavlink2.MAV_SYS_STATUS_AHRS
+)
+_PREARM = mavlink2.MAV_SYS_STATUS_PREARM_CHECK
+_EKF_READY_FLAGS = (
+    mavlink2.EKF_ATTITUDE
+    | mavlink2.EKF_VELOCITY_HORIZ
+    | mavlink2.EKF_VELOCITY_VERT
+    | mavlink2.EKF_POS_HORIZ_REL
+    | mavlink2.EKF_POS_HORIZ_ABS
+    | mavlink2.EKF_POS_VERT_ABS
+    | mavlink2.EKF_PRED_POS_HORIZ_REL
+    | mavlink2.EKF_PRED_POS_HORIZ_ABS
+)
+_EKF_INIT_FLAGS = (  # attitude, vertical velocity and position, constant-position mode
+    mavlink2.EKF_ATTITUDE
+    | mavlink2.EKF_VELOCITY_VERT
+    | mavlink2.EKF_POS_VERT_ABS
+    | mavlink2.EKF_CONST_POS_MODE
+)
 _ENCODER = mavlink2.MAVLink(None)
 
 
@@ -169,7 +197,9 @@ class Telemetry:
             flags = _EKF_READY_FLAGS if ap.ekf_ready else _EKF_INIT_FLAGS
             return _ENCODER.ekf_status_report_encode(flags, 0.02, 0.01, 0.01, 0.02, 0.0, 0.0)
         if msg_id == EXTENDED_SYS_STATE:
-            return _ENCODER.extended_sys_state_encode(0, ap.landed_state)
+            return _ENCODER.extended_sys_state_encode(
+                mavlink2.MAV_VTOL_STATE_UNDEFINED, ap.landed_state
+            )
         if not ap.ekf_ready:
             return self._pre_ekf(msg_id, ms)
         lat, lon, alt_mm = self._home.to_global(*p)
@@ -185,7 +215,7 @@ class Telemetry:
             speed = math.hypot(v[0], v[1])
             cog = math.degrees(math.atan2(v[1], v[0])) % 360.0
             return _ENCODER.gps_raw_int_encode(
-                round(ap.time_s * 1e6), 3, lat, lon, alt_mm, 121, 200,
+                round(ap.time_s * 1e6), mavlink2.GPS_FIX_TYPE_3D_FIX, lat, lon, alt_mm, 121, 200,
                 round(speed * 100.0), round(cog * 100.0) % 36000, 10,
             )  # fmt: skip
         if msg_id == VFR_HUD:
@@ -205,8 +235,9 @@ class Telemetry:
             return _ENCODER.global_position_int_encode(ms, 0, 0, 0, 0, 0, 0, 0, 0)
         if msg_id == GPS_RAW_INT:
             return _ENCODER.gps_raw_int_encode(
-                round(self._ap.time_s * 1e6), 1, 0, 0, 0, 9999, 9999, 0, 0, 0
-            )
+                round(self._ap.time_s * 1e6), mavlink2.GPS_FIX_TYPE_NO_FIX,
+                0, 0, 0, 9999, 9999, 0, 0, 0,
+            )  # fmt: skip
         if msg_id == VFR_HUD:
             return _ENCODER.vfr_hud_encode(0.0, 0.0, 0, 0, 0.0, 0.0)
         if msg_id == AUTOPILOT_VERSION:
@@ -216,20 +247,23 @@ class Telemetry:
     def heartbeat(self) -> Any:
         ap = self._ap
         beh = ap.mode.behaviour
-        base = 1 | 16  # custom mode enabled, stabilize
+        base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED
         if self._pers.is_px4:
             if beh is Behaviour.MANUAL or ap.mode.name == "POSCTL":
-                base |= 64
+                base |= mavlink2.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
             else:
-                base |= 4 | 8
+                base |= mavlink2.MAV_MODE_FLAG_AUTO_ENABLED | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
         else:
-            base |= 64
+            base |= mavlink2.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
             if beh in (Behaviour.GUIDED, Behaviour.HOLD, Behaviour.RTL):
-                base |= 8
+                base |= mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
         if ap.armed:
-            base |= 128
-        status = 3 if (ap.landed or not ap.armed) else 4  # STANDBY / ACTIVE
-        return _ENCODER.heartbeat_encode(2, self._pers.autopilot, base, ap.mode.custom_mode, status)
+            base |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+        idle = ap.landed or not ap.armed
+        status = mavlink2.MAV_STATE_STANDBY if idle else mavlink2.MAV_STATE_ACTIVE
+        return _ENCODER.heartbeat_encode(
+            mavlink2.MAV_TYPE_QUADROTOR, self._pers.autopilot, base, ap.mode.custom_mode, status
+        )
 
     def home_position(self) -> Any:
         lat, lon, alt_mm = self._home.to_global(0.0, 0.0, 0.0)

@@ -15,7 +15,9 @@ import math
 import time
 from collections import Counter
 from collections.abc import Callable, Mapping
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Final
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim_plant._autopilot import (
     ACCEPTED,
@@ -38,19 +40,36 @@ from sim_plant._telemetry import (
     Streams,
     Telemetry,
 )
+from sim_plant.mavlink_vocabulary import FORCE_DISARM, px4_custom_mode
 from sim_plant.multirotor import Multirotor, MultirotorParams, MultirotorState, Vec3
 
 __all__ = ["COUNT_NAMES", "Vehicle"]
 
 _LOG = logging.getLogger(__name__)
-COMPONENT_ID = 1
-MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV_CMD_NAV_LAND, MAV_CMD_NAV_TAKEOFF = 20, 21, 22
-MAV_CMD_DO_SET_MODE, MAV_CMD_COMPONENT_ARM_DISARM = 176, 400
-MAV_CMD_GET_MESSAGE_INTERVAL, MAV_CMD_SET_MESSAGE_INTERVAL = 510, 511
-MAV_CMD_REQUEST_MESSAGE, MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 512, 520
-MESSAGE_INTERVAL, AUTOPILOT_VERSION, SET_MODE = 244, 148, 11
-FORCE_ARM_ARDUPILOT, FORCE_DISARM = 2989.0, 21196.0
-_LOCAL_FRAMES = {1: False, 7: False, 8: True, 9: True}  # frame -> is body frame
+COMPONENT_ID: Final = mavlink.MAV_COMP_ID_AUTOPILOT1
+FORCE_ARM_ARDUPILOT = 2989.0  # param2 of COMPONENT_ARM_DISARM that skips ArduPilot's checks
+_LOCAL_FRAMES: Final = {  # frame -> is body frame
+    mavlink.MAV_FRAME_LOCAL_NED: False,
+    mavlink.MAV_FRAME_LOCAL_OFFSET_NED: False,
+    mavlink.MAV_FRAME_BODY_NED: True,
+    mavlink.MAV_FRAME_BODY_OFFSET_NED: True,
+}
+_CUSTOM_MODE_ENABLED: Final = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+_IGNORE_POSITION: Final = (
+    mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE
+)
+_IGNORE_VELOCITY: Final = (
+    mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+)
+_IGNORE_ACCELERATION: Final = (
+    mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+)
 COUNT_NAMES = (
     "garbage",
     "bad_crc",
@@ -198,34 +217,34 @@ class Vehicle:
     def _command(self, link: Link, command: int, p: tuple[float, ...]) -> int:
         ap = self.autopilot
         px4 = self.personality.is_px4
-        if command == MAV_CMD_SET_MESSAGE_INTERVAL:
+        if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             return self._set_interval(link, p[0], p[1])
-        if command == MAV_CMD_GET_MESSAGE_INTERVAL:
+        if command == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
             return self._get_interval(link, p[0])
-        if command == MAV_CMD_REQUEST_MESSAGE:
+        if command == mavlink.MAV_CMD_REQUEST_MESSAGE:
             return self._request_message(link, p[0], p[1])
-        if command == MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+        if command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             link.send(self.telemetry.autopilot_version())
             return ACCEPTED
-        if command == MAV_CMD_DO_SET_MODE:
+        if command == mavlink.MAV_CMD_DO_SET_MODE:
             if not all(math.isfinite(x) for x in p[:3]) or not 0 <= p[1] < 2**24:
                 return DENIED
-            if not int(p[0]) & 1:
+            if not int(p[0]) & _CUSTOM_MODE_ENABLED:
                 return DENIED  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED is required
-            custom = (int(p[1]) << 16) | (int(p[2]) << 24) if px4 else int(p[1])
+            custom = px4_custom_mode(int(p[1]), int(p[2])) if px4 else int(p[1])
             return ap.set_mode(custom)
-        if command == MAV_CMD_COMPONENT_ARM_DISARM:
+        if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             if p[0] == 1.0:
                 force = p[1] == (FORCE_DISARM if px4 else FORCE_ARM_ARDUPILOT)
                 return ap.arm(force)
             if p[0] == 0.0:
                 return ap.disarm(p[1] == FORCE_DISARM)
             return UNSUPPORTED
-        if command == MAV_CMD_NAV_TAKEOFF:
+        if command == mavlink.MAV_CMD_NAV_TAKEOFF:
             return ap.takeoff(p[6])
-        if command == MAV_CMD_NAV_LAND:
+        if command == mavlink.MAV_CMD_NAV_LAND:
             return ap.land()
-        if command == MAV_CMD_NAV_RETURN_TO_LAUNCH:
+        if command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             return ap.return_to_launch()
         return UNSUPPORTED
 
@@ -261,7 +280,7 @@ class Vehicle:
         if not math.isfinite(msg_id_f):
             return DENIED
         msg_id = int(msg_id_f)
-        if msg_id == MESSAGE_INTERVAL:
+        if msg_id == mavlink.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
             return self._get_interval(link, param2)
         if msg_id not in REQUESTABLE:
             return FAILED
@@ -286,8 +305,9 @@ class Vehicle:
     def _set_mode(self, link: Link, msg: Any) -> None:
         if not self._for_me(msg.target_system):
             return
-        result = self.autopilot.set_mode(msg.custom_mode) if msg.base_mode & 1 else DENIED
-        self._ack(link, msg, SET_MODE, result)
+        ok = msg.base_mode & _CUSTOM_MODE_ENABLED
+        result = self.autopilot.set_mode(msg.custom_mode) if ok else DENIED
+        self._ack(link, msg, mavlink.MAVLINK_MSG_ID_SET_MODE, result)
 
     def _position_target(self, link: Link, msg: Any) -> None:
         if not self._for_me(msg.target_system, msg.target_component):
@@ -373,8 +393,11 @@ def _decode_target(msg: Any, now: MultirotorState, px4: bool) -> tuple[PositionT
     (force bit with acceleration: dropped).
     """
     mask = int(msg.type_mask)
-    use_pos, use_vel, use_acc = (mask & 7) != 7, (mask & 56) != 56, (mask & 448) != 448
-    use_yaw, use_rate = not mask & 1024, not mask & 2048
+    use_pos = (mask & _IGNORE_POSITION) != _IGNORE_POSITION
+    use_vel = (mask & _IGNORE_VELOCITY) != _IGNORE_VELOCITY
+    use_acc = (mask & _IGNORE_ACCELERATION) != _IGNORE_ACCELERATION
+    use_yaw = not mask & mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+    use_rate = not mask & mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
     body = _LOCAL_FRAMES.get(int(msg.coordinate_frame))
     fields = (
         [msg.x, msg.y, msg.z] * use_pos
@@ -392,7 +415,7 @@ def _decode_target(msg: Any, now: MultirotorState, px4: bool) -> tuple[PositionT
         return (x * c - y * s, x * s + y * c, z) if body else (x, y, z)
 
     pos = rotate(msg.x, msg.y, msg.z) if use_pos else None
-    if pos is not None and msg.coordinate_frame != 1:
+    if pos is not None and msg.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED:
         p0 = now.position_ned_m
         pos = (pos[0] + p0[0], pos[1] + p0[1], pos[2] + p0[2])
     target = PositionTarget(
@@ -402,7 +425,7 @@ def _decode_target(msg: Any, now: MultirotorState, px4: bool) -> tuple[PositionT
         yaw_rad=(msg.yaw + yaw0 if body else msg.yaw) if use_yaw else None,
         yaw_rate_rad_s=msg.yaw_rate if use_rate else None,
     )
-    if mask & 512 and use_acc:
+    if mask & mavlink.POSITION_TARGET_TYPEMASK_FORCE_SET and use_acc:
         return target, "reject"
     if body is None:
         return target, "unsupported"
