@@ -98,7 +98,7 @@ class _Probe:
 
 
 _PROBES: dict[int, _Probe] = {}  # id(MavLink) -> its probe
-_RX: dict[int, tuple[int, int]] = {}  # id(_Tcp) -> stamps of its newest read
+_RX: dict[int, tuple[int, int]] = {}  # id(Tcp) -> stamps of its newest read
 
 
 def _probe(link: object) -> _Probe:
@@ -108,23 +108,24 @@ def _probe(link: object) -> _Probe:
 def _instrument() -> None:
     """Wrap the bridge's TCP read, decode, setpoint send and position read (this process)."""
     from bridge import _mavlink_link as ml
+    from bridge import _mavlink_transports as mt
     from bridge import mavlink as mp
 
-    setup = ml._Tcp._setup
+    setup = mt.Tcp._setup
 
-    def _setup(self: ml._Tcp) -> None:
+    def _setup(self: mt.Tcp) -> None:
         setup(self)
         self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
 
-    def read(self: ml._Tcp) -> bytes:  # as _Tcp.read, with recvmsg for the timestamp
+    def read(self: mt.Tcp) -> bytes:  # as Tcp.read, with recvmsg for the timestamp
         try:
             data, anc, _flags, _addr = self.sock.recvmsg(65536, _CMSG_SPACE)
         except BlockingIOError:
             return b""
         except OSError as exc:
-            raise ml._LinkDown(str(exc)) from None
+            raise mt.LinkDown(str(exc)) from None
         if not data:
-            raise ml._LinkDown("closed by the vehicle")
+            raise mt.LinkDown("closed by the vehicle")
         user = time.time_ns()
         kernel = user
         for level, kind, raw in anc:
@@ -167,7 +168,7 @@ def _instrument() -> None:
                 p.basis = (p.local_n, *p.local_rx, time.time_ns())
         return out
 
-    for cls, name, fn in ((ml._Tcp, "_setup", _setup), (ml._Tcp, "read", read),
+    for cls, name, fn in ((mt.Tcp, "_setup", _setup), (mt.Tcp, "read", read),
                           (ml.MavLink, "_decode", _decode),
                           (ml.MavLink, "set_position_target", set_position_target),
                           (mp.MavlinkPlant, "_position", _position)):

@@ -16,9 +16,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Final
 
 import numpy as np
 from numpy.typing import NDArray
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from agent.scenario import GeofenceSpec, VehicleSpec
 
@@ -28,6 +30,7 @@ __all__ = [
     "FenceCheck",
     "Setpoint",
     "StateMap",
+    "Vec3",
     "fence_distances",
     "flat_ne",
     "limit_to_fence",
@@ -35,8 +38,21 @@ __all__ = [
 
 Arr = NDArray[np.float64]
 Vec3 = tuple[float, float, float]
-VELOCITY_MASK = 0x0DC7  # use vx, vy, vz; ignore position, acceleration, yaw, yaw rate
-ACCELERATION_MASK = 0x0C3F  # use afx, afy, afz; ignore position, velocity, yaw, yaw rate
+_IGNORE_POSITION: Final[int] = (mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE
+                                 | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
+                                 | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE)
+_IGNORE_VELOCITY: Final[int] = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE
+                                 | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
+                                 | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE)
+_IGNORE_ACCELERATION: Final[int] = (mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
+                                     | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
+                                     | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
+_IGNORE_YAW: Final[int] = (mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+                            | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+#: use vx, vy, vz; ignore position, acceleration, yaw, yaw rate (0x0DC7)
+VELOCITY_MASK: Final = _IGNORE_POSITION | _IGNORE_ACCELERATION | _IGNORE_YAW
+#: use afx, afy, afz; ignore position, velocity, yaw, yaw rate (0x0C3F)
+ACCELERATION_MASK: Final = _IGNORE_POSITION | _IGNORE_VELOCITY | _IGNORE_YAW
 _AXIS = {"north": 0, "east": 1, "down": 2}
 EARTH_RADIUS_M = 6378137.0
 

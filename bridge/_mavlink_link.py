@@ -1,317 +1,45 @@
-"""The MAVLink side of the bridge: plant URIs, transports, and one I/O thread per vehicle.
+"""One vehicle's MAVLink link: the codec, the I/O thread, and what the vehicle said.
 
-URIs (query parameters are optional; unknown ones are errors)::
-
-    mavlink+tcp://HOST:PORT?sysid=N                  ArduPilot SITL: tcp 127.0.0.1:5760
-    mavlink+udp://HOST:PORT?mode=udpin               listen (default; PX4 SITL's offboard
-                                                     link sends to 14540: 0.0.0.0:14540)
-    mavlink+udp://HOST:PORT?mode=udpout              send to HOST:PORT first (vehicle-sim)
-    mavlink+serial:///dev/ttyACM0?baud=921600        a flight controller's serial port
-    ... &source_system=255&source_component=191      our own ids (MAV_COMP_ID_ONBOARD_COMPUTER)
-    ... &key=/path/to/keyfile                        MAVLink 2 signing (32 bytes, 64 hex
-                                                     digits, or a passphrase as MAVProxy)
-
-``sysid`` is the vehicle's system id: the link talks to that vehicle only (without it,
-to the first autopilot it hears). Messages are MAVLink 2 (pymavlink's ardupilotmega
-dialect, a superset of common), sent from ``source_system``/``source_component``.
+Messages are MAVLink 2 (pymavlink's ardupilotmega dialect, a superset of common), sent
+from the URI's ``source_system``/``source_component`` (:mod:`bridge._mavlink_uri`) over
+a transport (:mod:`bridge._mavlink_transports`), signed if the URI gives a key.
 
 :class:`MavLink` owns the transport and one thread (``mavlink-<id>``) that reads and
-decodes, sends our HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER) at 1 Hz, and calls an
-``on_tick`` hook at a fixed wall rate. pymavlink message objects stay in this module:
-what the vehicle said is kept as plain values in :class:`VehicleView`, read under
-:attr:`MavLink.cond`. Sending is thread-safe (one lock around the codec and the socket).
+decodes, sends our HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER) at 1 Hz, reconnects a lost
+TCP link, and calls an ``on_tick`` hook at a fixed wall rate (the plant's watch). pymavlink
+message objects stay in this module: what the vehicle said is kept as plain values in
+:class:`VehicleView`, read under :attr:`MavLink.cond`. Sending is thread-safe (one lock
+around the codec and the socket).
 """
 
 from __future__ import annotations
 
-import contextlib
-import errno
 import logging
 import math
 import select
-import socket
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Protocol
-from urllib.parse import parse_qsl, urlsplit
+from typing import Any, Final
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from agent.errors import PlantError
+from bridge._mavlink_transports import LinkDown, Transport, open_transport
+from bridge._mavlink_uri import LinkSpec
+from sim_plant.mavlink_vocabulary import signing_timestamp
 
-__all__ = ["LinkSpec", "MavLink", "VehicleView", "parse_uri"]
+__all__ = ["Heartbeat", "MavLink", "VehicleView"]
 
 _log = logging.getLogger("corral.mavlink")
 
-MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER = 6, 18
-MAV_AUTOPILOT_INVALID = 8
-MAV_STATE_ACTIVE = 4
-MAV_FRAME_LOCAL_NED = 1
-_NOT_VEHICLES = frozenset({MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER, 26, 27, 30})  # +gimbal, adsb, camera
-_SIGNING_EPOCH_S = 1420070400  # MAVLink 2 signing timestamps count from 2015-01-01
-_QUERY_KEYS = frozenset({"sysid", "mode", "baud", "source_system", "source_component", "key"})
-
-
-@dataclass(frozen=True)
-class LinkSpec:
-    """A parsed plant URI."""
-
-    uri: str
-    transport: str  # "tcp" | "udpin" | "udpout" | "serial"
-    host: str = ""
-    port: int = 0
-    device: str = ""
-    baud: int = 115200
-    sysid: int | None = None
-    source_system: int = 255
-    source_component: int = 191
-    signing_key: bytes | None = None
-
-    def describe(self) -> str:
-        if self.transport == "serial":
-            return f"serial {self.device} at {self.baud} baud"
-        return f"{self.transport} {self.host}:{self.port}"
-
-
-def _read_key(uri: str, path: str) -> bytes:
-    """The key file format is the simulator's (32 raw bytes, 64 hex digits, or a
-    passphrase hashed with SHA-256 as MAVProxy does): one reader for both ends."""
-    from sim_plant._errors import SimPlantError
-    from sim_plant.vehicle_sim import read_signing_key
-
-    try:
-        return read_signing_key(Path(path))
-    except SimPlantError as exc:
-        raise PlantError(f"plant {uri!r}: {exc}") from None
-
-
-def parse_uri(uri: str) -> LinkSpec:
-    """Parse a ``mavlink+...`` URI; raises PlantError naming what is wrong."""
-
-    def bad(msg: str) -> PlantError:
-        return PlantError(f"plant {uri!r}: {msg}")
-
-    try:
-        parts = urlsplit(uri)
-        port = parts.port
-    except ValueError as exc:
-        raise bad(f"not a URI ({exc})") from None
-    scheme = parts.scheme
-    query = dict(parse_qsl(parts.query, keep_blank_values=True, strict_parsing=False))
-    unknown = sorted(set(query) - _QUERY_KEYS)
-    if unknown:
-        raise bad(f"unknown parameter {unknown[0]!r} (known: {', '.join(sorted(_QUERY_KEYS))})")
-    if parts.fragment:
-        raise bad("a fragment (#...) means nothing here")
-
-    def integer(name: str, lo: int, hi: int, default: int | None) -> int | None:
-        if name not in query:
-            return default
-        try:
-            value = int(query[name])
-        except ValueError:
-            raise bad(f"{name}: expected an integer, found {query[name]!r}") from None
-        if not lo <= value <= hi:
-            raise bad(f"{name}: expected {lo}..{hi}, found {value}")
-        return value
-
-    sysid = integer("sysid", 1, 255, None)
-    src_sys = integer("source_system", 1, 255, 255)
-    src_comp = integer("source_component", 1, 255, 191)
-    assert src_sys is not None and src_comp is not None
-    key = _read_key(uri, query["key"]) if "key" in query else None
-    common: dict[str, Any] = {"uri": uri, "sysid": sysid, "source_system": src_sys,
-                              "source_component": src_comp, "signing_key": key}
-    if scheme in ("mavlink+tcp", "mavlink+udp"):
-        if "baud" in query:
-            raise bad("baud is for mavlink+serial")
-        if not parts.hostname or port is None or parts.path not in ("", "/"):
-            raise bad("expected HOST:PORT, e.g. mavlink+tcp://127.0.0.1:5760")
-        if port == 0:
-            raise bad("port 0 is not a vehicle's port")
-        if scheme == "mavlink+tcp":
-            if "mode" in query:
-                raise bad("mode is for mavlink+udp (udpin or udpout)")
-            return LinkSpec(transport="tcp", host=parts.hostname, port=port, **common)
-        mode = query.get("mode", "udpin")
-        if mode not in ("udpin", "udpout"):
-            raise bad(f"mode: expected udpin or udpout, found {mode!r}")
-        return LinkSpec(transport=mode, host=parts.hostname, port=port, **common)
-    if scheme == "mavlink+serial":
-        if parts.netloc or not parts.path.startswith("/"):
-            raise bad("expected mavlink+serial:///dev/DEVICE?baud=N")
-        if "mode" in query:
-            raise bad("mode is for mavlink+udp (udpin or udpout)")
-        baud = integer("baud", 50, 20_000_000, 115200)
-        assert baud is not None
-        return LinkSpec(transport="serial", device=parts.path, baud=baud, **common)
-    raise bad("expected mavlink+tcp://, mavlink+udp:// or mavlink+serial://")
-
-
-# --------------------------------------------------------------------- transports
-
-
-class _LinkDown(Exception):
-    """The transport lost its peer (TCP closed); the thread tries to reconnect."""
-
-
-class _Transport(Protocol):
-    def fileno(self) -> int: ...
-
-    def read(self) -> bytes: ...
-
-    def write(self, data: bytes) -> None: ...
-
-    def reconnect(self) -> bool: ...
-
-    def close(self) -> None: ...
-
-
-class _Tcp:
-    def __init__(self, host: str, port: int, deadline: float) -> None:
-        self.addr = (host, port)
-        last: OSError | None = None
-        while True:
-            try:
-                self.sock = socket.create_connection(self.addr, timeout=1.0)
-                break
-            except OSError as exc:  # the vehicle may not be listening yet
-                last = exc
-                if time.monotonic() > deadline:
-                    raise PlantError(f"cannot connect to tcp {host}:{port}: "
-                                     f"{last.strerror or last}") from None
-                time.sleep(0.2)
-        self._setup()
-
-    def _setup(self) -> None:
-        self.sock.setblocking(False)
-        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-
-    def fileno(self) -> int:
-        return self.sock.fileno()
-
-    def read(self) -> bytes:
-        try:
-            data = self.sock.recv(65536)
-        except BlockingIOError:
-            return b""
-        except OSError as exc:
-            raise _LinkDown(str(exc)) from None
-        if not data:
-            raise _LinkDown("closed by the vehicle")
-        return data
-
-    def write(self, data: bytes) -> None:
-        try:
-            self.sock.sendall(data)
-        except (BlockingIOError, InterruptedError):
-            pass  # a full send buffer: this frame is lost, the stream goes on
-        except OSError as exc:
-            if exc.errno not in (errno.EPIPE, errno.ECONNRESET, errno.EBADF):
-                raise
-
-    def reconnect(self) -> bool:
-        with contextlib.suppress(OSError):
-            self.sock.close()
-        try:
-            self.sock = socket.create_connection(self.addr, timeout=0.5)
-        except OSError:
-            self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            return False
-        self._setup()
-        return True
-
-    def close(self) -> None:
-        self.sock.close()
-
-
-class _Udp:
-    def __init__(self, host: str, port: int, listen: bool) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.peer: tuple[str, int] | None = None
-        try:
-            if listen:
-                self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-                self.sock.bind((host, port))
-            else:
-                self.peer = (socket.gethostbyname(host), port)
-                self.sock.bind(("0.0.0.0" if host not in ("127.0.0.1", "localhost") else
-                                "127.0.0.1", 0))
-        except OSError as exc:
-            self.sock.close()
-            raise PlantError(f"cannot open udp {host}:{port}: {exc.strerror or exc}") from None
-        self.listen = listen
-        self.sock.setblocking(False)
-
-    def fileno(self) -> int:
-        return self.sock.fileno()
-
-    def read(self) -> bytes:
-        try:
-            data, addr = self.sock.recvfrom(65536)
-        except (BlockingIOError, ConnectionRefusedError):
-            return b""
-        if self.listen:
-            self.peer = addr  # reply to whoever sent last, as MAVProxy's udpin does
-        return data
-
-    def write(self, data: bytes) -> None:
-        if self.peer is not None:
-            with contextlib.suppress(BlockingIOError, ConnectionRefusedError):
-                self.sock.sendto(data, self.peer)
-
-    def reconnect(self) -> bool:
-        return True
-
-    def close(self) -> None:
-        self.sock.close()
-
-
-class _Serial:
-    def __init__(self, device: str, baud: int) -> None:
-        try:
-            import serial  # type: ignore[import-untyped]  # pyserial, only for serial links
-        except ModuleNotFoundError:
-            raise PlantError("mavlink+serial needs pyserial (pip install pyserial)") from None
-        try:
-            self.port = serial.Serial(device, baud, timeout=0, write_timeout=0.1)
-        except (serial.SerialException, OSError, ValueError) as exc:
-            raise PlantError(f"cannot open serial {device}: {exc}") from None
-        self._errors: tuple[type[BaseException], ...] = (serial.SerialException, OSError)
-
-    def fileno(self) -> int:
-        return int(self.port.fileno())
-
-    def read(self) -> bytes:
-        try:
-            return bytes(self.port.read(max(1, self.port.in_waiting)))
-        except self._errors as exc:
-            raise _LinkDown(str(exc)) from None
-
-    def write(self, data: bytes) -> None:
-        with contextlib.suppress(*self._errors):
-            self.port.write(data)
-
-    def reconnect(self) -> bool:
-        return False
-
-    def close(self) -> None:
-        self.port.close()
-
-
-def _open_transport(spec: LinkSpec, deadline: float) -> _Transport:
-    if spec.transport == "tcp":
-        return _Tcp(spec.host, spec.port, deadline)
-    if spec.transport in ("udpin", "udpout"):
-        return _Udp(spec.host, spec.port, listen=spec.transport == "udpin")
-    return _Serial(spec.device, spec.baud)
-
-
-# --------------------------------------------------------------------- the vehicle view
+#: HEARTBEAT.type of senders that are not vehicles (ground stations, companions, payloads)
+_NOT_VEHICLES: Final = frozenset({mavlink2.MAV_TYPE_GCS, mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
+                                  mavlink2.MAV_TYPE_GIMBAL, mavlink2.MAV_TYPE_ADSB,
+                                  mavlink2.MAV_TYPE_CAMERA})
+_ARMED: Final[int] = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+_NO_VOLTAGE: Final = 0xFFFF  # SYS_STATUS.voltage_battery: UINT16_MAX, not sent by the vehicle
 
 
 @dataclass(frozen=True)
@@ -324,7 +52,7 @@ class Heartbeat:
 
     @property
     def armed(self) -> bool:
-        return bool(self.base_mode & 128)  # MAV_MODE_FLAG_SAFETY_ARMED
+        return bool(self.base_mode & _ARMED)
 
 
 @dataclass
@@ -387,7 +115,7 @@ class MavLink:
         self._tx = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._transport: _Transport | None = None
+        self._transport: Transport | None = None
         self._t0 = time.monotonic()
         self._seq: dict[tuple[int, int], int] = {}
         self.mav = mavlink2.MAVLink(self, spec.source_system, spec.source_component)
@@ -397,13 +125,13 @@ class MavLink:
             sig.secret_key = spec.signing_key
             sig.sign_outgoing = True
             sig.link_id = 0
-            sig.timestamp = int((time.time() - _SIGNING_EPOCH_S) * 1e5)
+            sig.timestamp = signing_timestamp(time.time())
         self.tick_errors = 0
 
     # -- lifetime --------------------------------------------------------------------
 
     def __enter__(self) -> MavLink:
-        self._transport = _open_transport(self.spec, self._deadline)
+        self._transport = open_transport(self.spec, self._deadline)
         self._thread = threading.Thread(target=self._run, name=f"mavlink-{self.name}", daemon=True)
         self._thread.start()
         return self
@@ -438,8 +166,9 @@ class MavLink:
         return int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
 
     def send_heartbeat(self) -> None:
-        self._send(self.mav.heartbeat_encode(MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID,
-                                             0, 0, MAV_STATE_ACTIVE))
+        self._send(self.mav.heartbeat_encode(mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
+                                             mavlink2.MAV_AUTOPILOT_INVALID, 0, 0,
+                                             mavlink2.MAV_STATE_ACTIVE))
 
     def command_long(self, command: int, params: tuple[float, ...], confirmation: int = 0) -> int:
         """Send COMMAND_LONG to the vehicle; returns the ack serial to wait beyond."""
@@ -458,7 +187,7 @@ class MavLink:
         with self.cond:
             target = (self.view.sysid, self.view.compid)
         self._send(self.mav.set_position_target_local_ned_encode(
-            self.boot_ms(), target[0], target[1], MAV_FRAME_LOCAL_NED, type_mask,
+            self.boot_ms(), target[0], target[1], mavlink2.MAV_FRAME_LOCAL_NED, type_mask,
             *position, *velocity, *acceleration, 0.0, 0.0))
 
     def param_request_read(self, name: str) -> None:
@@ -512,7 +241,7 @@ class MavLink:
                 continue
             try:
                 data = self._transport.read()
-            except _LinkDown as exc:
+            except LinkDown as exc:
                 _log.warning("%s: link down: %s", self.name, exc)
                 down_since = time.monotonic()
                 with self.cond:
@@ -546,7 +275,8 @@ class MavLink:
             return
         src, comp = msg.get_srcSystem(), msg.get_srcComponent()
         if kind == "HEARTBEAT":
-            is_vehicle = (msg.autopilot != MAV_AUTOPILOT_INVALID and msg.type not in _NOT_VEHICLES)
+            is_vehicle = (msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID
+                          and msg.type not in _NOT_VEHICLES)
             if not is_vehicle:
                 return
             if v.sysid == 0 and (self.spec.sysid is None or src == self.spec.sysid):
@@ -590,7 +320,7 @@ class MavLink:
         elif kind == "ATTITUDE":
             v.attitude_rad = (msg.roll, msg.pitch, msg.yaw)
         elif kind == "SYS_STATUS":
-            v.battery_v = msg.voltage_battery / 1000.0 if msg.voltage_battery != 0xFFFF else -1.0
+            v.battery_v = msg.voltage_battery / 1000.0 if msg.voltage_battery != _NO_VOLTAGE else -1.0
             v.battery_pct = msg.battery_remaining if 0 <= msg.battery_remaining <= 100 else -1
         elif kind == "EKF_STATUS_REPORT":
             v.ekf_flags = msg.flags

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from agent.errors import PlantError
-from bridge._mavlink_link import parse_uri
+from bridge._mavlink_uri import parse_uri
 
 
 def test_tcp_with_sysid() -> None:
