@@ -52,9 +52,10 @@ MULTIROTOR_TYPES: Final = frozenset({
     mavlink.MAV_TYPE_DODECAROTOR, mavlink.MAV_TYPE_DECAROTOR})
 _ACCEPTED: Final[int] = mavlink.MAV_RESULT_ACCEPTED
 _IN_PROGRESS: Final[int] = mavlink.MAV_RESULT_IN_PROGRESS
-_RESULT_NAMES: Final[dict[int, str]] = {value: entry.name.removeprefix("MAV_RESULT_")
-                        for value, entry in mavlink.enums["MAV_RESULT"].items()
-                        if not entry.name.endswith("_ENUM_END")}
+_RESULT_NAMES: Final[dict[int, str]] = {
+    value: entry.name.removeprefix("MAV_RESULT_")
+    for value, entry in mavlink.enums["MAV_RESULT"].items()
+    if not entry.name.endswith("_ENUM_END")}
 _PX4_INTEGERS: Final = frozenset({mavlink.MAV_PARAM_TYPE_INT32, mavlink.MAV_PARAM_TYPE_UINT32})
 ACK_WAIT_S = 1.0  # wall seconds for a COMMAND_ACK (a round trip, not vehicle time)
 #: PX4 COM_OBL_RC_ACT values (commander_params.c): 0 Position, 1 Altitude, 2 Stabilized
