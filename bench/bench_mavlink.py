@@ -238,7 +238,7 @@ def _worker(cfg: dict[str, Any]) -> int:
     """One bridge host process: fly ``cfg["vehicles"]`` ([port, sysid] each). Prints a
     ``ready`` line once all are airborne, reads ``go T0_NS END_NS`` from stdin, prints the
     results as one JSON line, then lands them (leaving the plants) and exits."""
-    from dataclasses import replace
+    import msgspec
 
     from agent.plant import PlantPort, open_plant
     from agent.scenario import load_scenario
@@ -256,7 +256,7 @@ def _worker(cfg: dict[str, Any]) -> int:
         with contextlib.ExitStack() as stack:
             plants: list[MavlinkPlant] = []
             for port, sysid in cfg["vehicles"]:
-                spec = replace(base, id=f"V{sysid}")
+                spec = msgspec.structs.replace(base, id=f"V{sysid}")
                 p = open_plant(f"mavlink+tcp://127.0.0.1:{port}?sysid={sysid}", spec, sc.dt_s,
                                PlantPort(spec.id))
                 assert isinstance(p, MavlinkPlant)

@@ -33,12 +33,12 @@ def test_scenarios_without_a_vehicle_table_have_none() -> None:
 
 @pytest.mark.parametrize(("override", "message"), [
     ('vehicle.state=["north", "east", "v_north"]', "expected 4 components"),
-    ('vehicle.state=["north", "east", "v_north", "speed"]', "unknown component 'speed'"),
+    ('vehicle.state=["north", "east", "v_north", "speed"]', r"vehicle\.state\[3\]: expected one of north, .*, found 'speed'"),
     ('vehicle.state=["north", "north", "v_north", "v_east"]', "expected distinct components"),
     ('vehicle.input=["v_north", "a_east"]', "all velocity .* or all acceleration"),
     ('vehicle.frame="utm"', "expected one of gps, local"),
-    ("vehicle.origin=[-135.0, 0.0]", "expected a latitude and longitude"),
-    ("vehicle.max_velocity_m_s=[3.0, 0.0, 1.0]", "expected positive limits"),
+    ("vehicle.origin=[-135.0, 0.0]", r"vehicle\.origin\[0\]: expected >= -90, found -135"),
+    ("vehicle.max_velocity_m_s=[3.0, 0.0, 1.0]", r"vehicle\.max_velocity_m_s\[1\]: expected > 0, found 0"),
     ("vehicle.bus_timeout_s=0.5", "expected more than trigger.max_silence_s"),
     ("vehicle.telemetry_hz=100", "expected <= 50"),
     ('vehicle.exit_action="hover"', "expected one of land, hold"),

@@ -27,8 +27,8 @@ def test_paper_numbers_reproduce_exactly() -> None:
 
 def _follower(A, B, K1=None) -> FollowerSpec:  # type: ignore[no-untyped-def]
     A, B = np.array(A, float), np.array(B, float)
-    return FollowerSpec("F9", A, B, None if K1 is None else np.array(K1, float),
-                        np.zeros(A.shape[0]), np.zeros(A.shape[0]), "linear:")
+    return FollowerSpec(id="F9", A=A, B=B, K1=None if K1 is None else np.array(K1, float),
+                        x0=np.zeros(A.shape[0]), eta0=np.zeros(A.shape[0]))
 
 
 def test_unsolvable_regulator_names_follower_and_residual() -> None:
