@@ -69,7 +69,8 @@ def _said(cls: type, what: str) -> dict[str, Any]:
 
 
 class _Table(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """One table of a scenario file: a field per key; any other key is an error."""
+    """One table of a scenario file: a field per key; any other key is an error. (Each
+    subclass says ``frozen=True`` again for mypy; msgspec inherits it.)"""
 
 
 @dataclass(frozen=True)
@@ -189,6 +190,8 @@ class Observer(_Table, frozen=True):
 
 
 class _File(_Table, frozen=True):
+    """The top level of a scenario file."""
+
     name: str
     duration_s: Positive
     exosystem: Exosystem
