@@ -11,6 +11,7 @@ __all__ = [
     "CorralError",
     "GraphError",
     "PlantError",
+    "SafetyError",
     "ScenarioError",
     "SessionError",
     "SynthesisError",
@@ -40,6 +41,10 @@ class WireError(CorralError, ValueError):
 
 class PlantError(CorralError, RuntimeError):
     """A plant backend failed: unknown URI scheme, non-finite state, lost link."""
+
+
+class SafetyError(CorralError, ValueError):
+    """The safety filter was given parameters or arrays it cannot use (shapes, signs)."""
 
 
 class SessionError(CorralError, OSError):

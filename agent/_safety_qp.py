@@ -1,0 +1,155 @@
+"""The safety filter's quadratic program: the Euclidean projection of a command onto a
+polytope in at most three dimensions (docs/safety.md, "The QP").
+
+    minimise ‖x − u‖²  subject to  A x ≥ b,  lo ≤ x ≤ hi
+
+Solved in two stages, chosen by measurement (bench/bench_safety.py, BENCHMARKS.md):
+``u`` itself when it is feasible -- no barrier in force, the common case, one matrix
+product -- and otherwise DAQP (Arnström, Bemporad & Axehill 2022), a dual active-set
+solver in C, exact for this strictly convex QP: it ends on an active set whose KKT
+conditions hold, and its answer is checked again here against every row.
+
+:func:`project_enum_one` solves the same QP by enumeration of active sets, independent
+of DAQP, for the tests and the bench: at the optimum the multipliers can be taken on a
+linearly independent set ``S`` of at most ``m`` rows (Carathéodory); a candidate
+``x_S = u + A_Sᵀλ_S`` (``A_S A_Sᵀ λ_S = b_S − A_S u``) that is feasible with ``λ_S ≥ 0``
+satisfies the KKT conditions, so it *is* the optimum; and ``S`` holds a row that ``u``
+violates (otherwise ``‖u − x*‖² = −Σ λ_k (a_kᵀu − b_k) ≤ 0``). No feasible candidate:
+the polytope is empty.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import daqp
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["project", "project_enum_one", "project_one"]
+
+Arr = NDArray[np.float64]
+Mask = NDArray[np.bool_]
+
+#: a solution's feasibility tolerance, relative to the row's scale
+RTOL = 1e-9
+#: DAQP's primal feasibility tolerance (its default is 1e-6)
+PRIMAL_TOL = 1e-10
+#: what DAQP is told for an absent bound
+_BIG = 1e30
+_EYE: dict[int, Arr] = {}
+_SENSE: dict[int, NDArray[np.int32]] = {}
+
+
+def _eye(m: int) -> Arr:
+    if m not in _EYE:
+        _EYE[m] = np.eye(m)
+    return _EYE[m]
+
+
+def _ok(Ax: Arr, b: Arr) -> Mask:
+    """Feasible to the tolerance (elementwise)."""
+    return Ax - b >= -RTOL * (1.0 + np.abs(b) + np.abs(Ax))
+
+
+def _daqp(u: Arr, A: Arr, b: Arr, lo: Arr, hi: Arr) -> Arr | None:
+    """DAQP on one follower's QP (the bounds as its simple bounds); None: infeasible, or
+    an answer that fails the check (then the caller brakes)."""
+    m, n = u.shape[0], b.shape[0]
+    bu = np.empty(m + n)
+    bl = np.empty(m + n)
+    bu[:m], bu[m:] = np.minimum(hi, _BIG), _BIG
+    bl[:m], bl[m:] = np.maximum(lo, -_BIG), np.maximum(b, -_BIG)
+    sense = _SENSE.get(m + n)
+    if sense is None:
+        sense = _SENSE[m + n] = np.zeros(m + n, dtype=np.int32)
+    x, _, flag, _ = daqp.solve(_eye(m), -u, np.ascontiguousarray(A), bu, bl, sense,
+                               primal_tol=PRIMAL_TOL)
+    if flag != 1 or not np.isfinite(x).all():
+        return None
+    # DAQP keeps its simple bounds to PRIMAL_TOL; clipped, they hold exactly
+    x = np.clip(x, lo, hi)
+    return x if _ok(A @ x, b).all() else None
+
+
+def project_one(u: Arr, A: Arr, b: Arr, lo: Arr, hi: Arr) -> tuple[Arr, bool, bool]:
+    """Project ``u`` (m,) onto ``{x : A x ≥ b, lo ≤ x ≤ hi}``, ``A`` (N, m), ``m`` ≤ 3.
+
+    Returns ``(x, changed, feasible)``: ``changed`` is False exactly when ``u`` was
+    feasible (``x`` is then ``u`` itself, bit for bit); ``feasible`` False: empty (``x``
+    is then ``u``, for the caller to replace). No NaN for finite inputs.
+    """
+    if (A @ u >= b).all() and (u >= lo).all() and (u <= hi).all():
+        return u, False, True
+    x = _daqp(u, A, b, lo, hi)
+    return (u, True, False) if x is None else (x, True, True)
+
+
+def project(u: Arr, A: Arr, b: Arr, lo: Arr, hi: Arr) -> tuple[Arr, Mask, Mask]:
+    """:func:`project_one` for a batch, by the same stages: ``u`` (B, m), ``A`` (B, N, m),
+    ``b`` (B, N) (a padding row has ``a = 0``, ``b = −inf``), ``lo``/``hi`` (B, m).
+    Returns ``x`` (B, m), ``changed`` and ``feasible`` (B,)."""
+    x = u.copy()
+    Au = np.einsum("bnm,bm->bn", A, u)
+    changed = ~((Au >= b).all(axis=1) & (u >= lo).all(axis=1) & (u <= hi).all(axis=1))
+    feasible = np.ones(u.shape[0], dtype=bool)
+    for i in np.flatnonzero(changed).tolist():
+        live = b[i] > -np.inf
+        xi = _daqp(u[i], A[i][live], b[i][live], lo[i], hi[i])
+        if xi is None:
+            feasible[i] = False
+        else:
+            x[i] = xi
+    return x, changed, feasible
+
+
+# ---------------------------------------------------------------------------- reference
+
+
+def _with_box(A: Arr, b: Arr, lo: Arr, hi: Arr) -> tuple[Arr, Arr]:
+    """(N, m) rows plus the finite input bounds as rows."""
+    eye = _eye(lo.shape[0])
+    keep_lo, keep_hi = np.isfinite(lo), np.isfinite(hi)
+    return (np.concatenate([A, eye[keep_lo], -eye[keep_hi]]),
+            np.concatenate([b, lo[keep_lo], -hi[keep_hi]]))
+
+
+def _candidates(AS: Arr, r: Arr) -> tuple[Arr, Mask]:
+    """λ (K, s) for the sets of rows ``AS`` (K, s, m) with residuals ``r`` (K, s), and
+    which sets are linearly independent with ``λ ≥ 0``."""
+    if AS.shape[1] == 1:
+        lam = r / np.einsum("ksm,ksm->ks", AS, AS)
+        return lam, lam[:, 0] >= -1e-12
+    G = np.einsum("ksm,ktm->kst", AS, AS)
+    keep = np.linalg.det(G) > 1e-12 * np.prod(np.einsum("kss->ks", G), axis=1)
+    lam = np.zeros_like(r)
+    if keep.any():
+        lam[keep] = np.linalg.solve(G[keep], r[keep][..., None])[..., 0]
+    return lam, keep & (lam >= -1e-12).all(axis=1)
+
+
+def project_enum_one(u: Arr, A: Arr, b: Arr, lo: Arr, hi: Arr) -> tuple[Arr, bool, bool]:
+    """:func:`project_one` by enumeration of active sets alone (module docstring): exact,
+    independent of DAQP, cubic in the rows in three dimensions."""
+    if (A @ u >= b).all() and (u >= lo).all() and (u <= hi).all():
+        return u, False, True
+    Af, bf = _with_box(A, b, lo, hi)
+    N, m = Af.shape
+    Au = Af @ u
+    viol = Au < bf
+    usable = (Af * Af).sum(axis=1) > 0.0
+    for size in range(1, m + 1):
+        combos = np.array(list(itertools.combinations(range(N), size)),
+                          dtype=np.int64).reshape(-1, size)
+        sets = combos[viol[combos].any(axis=1) & usable[combos].all(axis=1)]
+        if sets.shape[0] == 0:
+            continue
+        AS = Af[sets]
+        lam, keep = _candidates(AS, bf[sets] - Au[sets])
+        if not keep.any():
+            continue
+        cand = u + np.einsum("ks,ksm->km", lam[keep], AS[keep])
+        ok = _ok(cand @ Af.T, bf).all(axis=1)
+        if ok.any():
+            return cand[int(np.argmax(ok))], True, True
+    return u, True, False
