@@ -327,13 +327,36 @@ def _rows_first(params: SafetyParams, own: _Own, owner: Index, e_pose: Arr, nb: 
     return a, b, keep
 
 
+def _min_accel(s: Arr, c: Arr, abar: Arr, kappa: float, dt: float) -> Arr:
+    """Second order, along one direction ``n``: the least acceleration along ``n`` over
+    the coming period that keeps the braking barrier ``h = s − max(0, c)² / (2 ā)``
+    (``s`` the gap, ``c`` the closing speed, ``ā`` the deceleration available) at
+    ``h' ≥ (1 − κ) h`` one period on, exactly for held acceleration: ``h'`` increases with
+    the acceleration, so the condition is ``nᵀa ≥`` this bound (docs/safety.md)."""
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        h = s - np.maximum(c, 0.0) ** 2 / (2.0 * abar)
+        target = (1.0 - kappa) * h
+        # still closing at the period's end (closing speed w ≥ 0 then): the largest w with
+        # s − ½ (c + w) dt − w² / (2ā) ≥ target, and the acceleration that leaves it
+        q = s - 0.5 * c * dt - target
+        w = abar * (np.sqrt(0.25 * dt * dt + 2.0 * np.maximum(q, 0.0) / abar) - 0.5 * dt)
+        closing = (c - w) / dt
+        # not enough even stopped within the period: the gap alone must reach the target
+        stopped = 2.0 * (target - s + c * dt) / (dt * dt)
+        out: Arr = np.where(q >= 0.0, closing, stopped)
+    return out
+
+
 def _rows_second(params: SafetyParams, own: _Own, owner: Index, e_pose: Arr, nb: Neighbours
                  ) -> tuple[Arr, Arr, Index]:
-    """Second order (docs/safety.md, "Second order"): the braking-distance barrier
-    ``h = √(2 ā s) + ṡ`` on ``s = ‖e‖ − D``; ``ḣ ≥ −α h`` is
-    ``êᵀu ≥ σ (−α h − ā ṡ / √(2 ā s) − (‖ė‖² − ṡ²) / ‖e‖)``."""
+    """Second order (docs/safety.md, "Second order"): per edge, along the line of centres
+    ``ê``, ``êᵀu ≥ σ a_min(s, c, ā)`` (:func:`_min_accel`) with ``s = ‖e‖ − D`` and ``c``
+    the closing speed; reciprocal with ``ā`` both followers' braking and ``σ`` this
+    one's part of it, or the worst case: the neighbour's disc at its last pose growing at
+    its speed limit, ``ā`` this follower's alone."""
     assert own.vel is not None
-    d, alpha, dt = params.d_safe_m, params.alpha_per_s, params.dt_s
+    d, dt = params.d_safe_m, params.dt_s
+    kappa = params.alpha_per_s * dt
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
         age = nb.age_s
         timed_out = age > params.pose_timeout_s
@@ -351,20 +374,14 @@ def _rows_second(params: SafetyParams, own: _Own, owner: Index, e_pose: Arr, nb:
         a_own = np.minimum(np.min(-own.lo[ow], axis=1), np.min(own.hi[ow], axis=1))
         abar = a_own + aj
         share = np.where(recip, a_own / np.maximum(abar, _TINY), 1.0)
-        grow = np.where(recip, 0.0, nb.speed_max_m_s[keep])  # the disc's radius rate
-        dv = aj * age[keep]
         safe = np.where(dist > _TINY, dist, 1.0)
         ehat = e / safe[:, None]
         ev = own.vel[ow] - np.where(recip[:, None], nb.velocity_m_s[keep], 0.0)
-        # a period of held acceleration can bring the pair ā dt²/2 closer than the
-        # condition at t_k sees: a margin on the distance
+        c = -(ehat * ev).sum(axis=1) + aj * age[keep] + np.where(recip, 0.0,
+                                                                 nb.speed_max_m_s[keep])
+        # held acceleration can dip the gap by ā dt²/2 inside a period: kept as margin
         s = dist - (d + r + 0.5 * abar * dt * dt)
-        ed = (ehat * ev).sum(axis=1)
-        sdot = ed - dv - grow
-        tang = ((ev * ev).sum(axis=1) - ed * ed) / safe
-        root = np.sqrt(2.0 * abar * np.maximum(s, 0.0))
-        rhs = -alpha * (root + sdot) - abar * sdot / np.maximum(root, 1e-9) - tang
-        b = np.where(dist > _TINY, share * rhs, np.inf)  # coincident: nowhere to go
+        b = np.where(dist > _TINY, share * _min_accel(s, c, abar, kappa, dt), np.inf)
     return ehat, b, keep
 
 
@@ -378,7 +395,7 @@ def _fence_rows(params: SafetyParams, own: _Own) -> tuple[Arr, Arr, Index]:
     if fence is None:
         return empty
     dt = params.dt_s
-    kappa, alpha, margin = params.alpha_per_s * dt, params.alpha_per_s, fence.margin_m
+    kappa, margin = params.alpha_per_s * dt, fence.margin_m
     gain = own.gain if own.gain is not None else np.broadcast_to(dt * np.eye(dim), (P, dim, m))
     drift = own.drift if own.drift is not None else np.zeros((P, dim))
     a_rows: list[Arr] = []
@@ -393,14 +410,13 @@ def _fence_rows(params: SafetyParams, own: _Own) -> tuple[Arr, Arr, Index]:
                 b_rows.append(-kappa * h - sign * drift[:, axis])
                 continue
             assert vel is not None
-            # braking barrier on this face; braking uses the bound against the motion
+            # the braking barrier on this face; braking uses the bound against the motion
             brake = np.maximum((own.hi if sign > 0 else -own.lo)[:, axis], _TINY)
-            hdot = sign * vel[:, axis]
-            root = np.sqrt(2.0 * brake * np.maximum(h, 0.0))
             a = np.zeros((P, m))
             a[:, axis] = sign
             a_rows.append(a)
-            b_rows.append(-alpha * (root + hdot) - brake * hdot / np.maximum(root, 1e-9))
+            b_rows.append(_min_accel(h - 0.5 * brake * dt * dt, -sign * vel[:, axis], brake,
+                                     kappa, dt))
     if fence.cylinder:
         assert fence.center_m is not None
         R = fence.radius_m - margin
@@ -415,17 +431,17 @@ def _fence_rows(params: SafetyParams, own: _Own) -> tuple[Arr, Arr, Index]:
             assert vel is not None
             rho = np.sqrt(rho2)
             safe = np.where(rho > _TINY, rho, 1.0)
-            nhat = q / safe[:, None]
+            qhat = q / safe[:, None]
             vq = vel[:, :2]
             abar = np.full(P, params.brake_accel_m_s2)
-            sdot = -(nhat * vq).sum(axis=1)
-            tang = ((vq * vq).sum(axis=1) - sdot * sdot) / safe
-            root = np.sqrt(2.0 * abar * np.maximum(R - rho, 0.0))
-            # s = R − ‖q‖: s̈ = −tang − n̂ᵀu_q ≥ −α h − ā ṡ / √(2 ā s)
+            c = (qhat * vq).sum(axis=1)  # outward speed
+            # moving along the wall curves outward: |v_t|²/ρ more inward acceleration
+            tang = ((vq * vq).sum(axis=1) - c * c) / safe
             a = np.zeros((P, m))
-            a[:, :2] = -nhat
+            a[:, :2] = -qhat
             a_rows.append(a)
-            b_rows.append(-alpha * (root + sdot) - abar * sdot / np.maximum(root, 1e-9) + tang)
+            b_rows.append(_min_accel(R - rho - 0.5 * abar * dt * dt, c, abar, kappa, dt)
+                          + tang)
     if not a_rows:
         return empty
     every = np.arange(P, dtype=np.int64)
