@@ -114,18 +114,18 @@ def test_filtered_command_satisfies_every_barrier(seed: int, k: int, dim: int,
     near = np.linalg.norm(e, axis=1) <= R
     h = (e * e).sum(axis=1) - d * d
 
-    def holds(v: Arr) -> bool:
-        ok = bool((2 * (e[near] @ (DT * v)) >= -0.5 * kappa * h[near] - 1e-9).all())
-        ok &= bool((np.abs(v) <= 2.0 + 1e-12).all())
+    def holds(v: Arr, tol: float) -> bool:
+        ok = bool((2 * (e[near] @ (DT * v)) >= -0.5 * kappa * h[near] - tol).all())
+        ok &= bool((np.abs(v) <= 2.0 + max(tol, 0.0)).all())
         if fence is not None:
             lo, hi = -3.5, 3.5
-            ok &= bool((pos + DT * v - lo >= (1 - kappa) * (pos - lo) - 1e-9).all())
-            ok &= bool((hi - pos - DT * v >= (1 - kappa) * (hi - pos) - 1e-9).all())
+            ok &= bool((pos + DT * v - lo >= (1 - kappa) * (pos - lo) - tol).all())
+            ok &= bool((hi - pos - DT * v >= (1 - kappa) * (hi - pos) - tol).all())
         return ok
 
-    assert holds(out.u)
-    if holds(u) and (np.abs(u) <= 2.0).all():
-        assert not out.active and out.u is not u or np.array_equal(out.u, u)
+    assert holds(out.u, 1e-9)
+    if holds(u, -1e-9):  # u meets them all (with room to spare for rounding): untouched
+        assert not out.active
         np.testing.assert_array_equal(out.u, u)
     assert out.active == (not np.array_equal(out.u, u))
 
