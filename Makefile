@@ -39,6 +39,7 @@ check: lint typecheck test
 
 
 bench: $(STAMP)
+	$(PY) -m pip install --quiet -e '.[dev,solvers]'
 	$(PY) -m bench
 
 clean:

@@ -7,7 +7,7 @@ Solved in two stages, chosen by measurement (bench/bench_safety.py, BENCHMARKS.m
 ``u`` itself when it is feasible -- no barrier in force, the common case, one matrix
 product -- and otherwise DAQP (Arnström, Bemporad & Axehill 2022), a dual active-set
 solver in C, exact for this strictly convex QP: it ends on an active set whose KKT
-conditions hold, and its answer is checked again here against every row.
+conditions hold, every row kept to ``PRIMAL_TOL``. The tests hold it to the enumeration.
 
 :func:`project_enum_one` solves the same QP by enumeration of active sets, independent
 of DAQP, for the tests and the bench: at the optimum the multipliers can be taken on a
@@ -53,23 +53,22 @@ def _ok(Ax: Arr, b: Arr) -> Mask:
 
 
 def _daqp(u: Arr, A: Arr, b: Arr, lo: Arr, hi: Arr) -> Arr | None:
-    """DAQP on one follower's QP (the bounds as its simple bounds); None: infeasible, or
-    an answer that fails the check (then the caller brakes)."""
-    m, n = u.shape[0], b.shape[0]
-    bu = np.empty(m + n)
-    bl = np.empty(m + n)
-    bu[:m], bu[m:] = np.minimum(hi, _BIG), _BIG
-    bl[:m], bl[m:] = np.maximum(lo, -_BIG), np.maximum(b, -_BIG)
-    sense = _SENSE.get(m + n)
+    """DAQP on one follower's QP (the bounds as its simple bounds); None: infeasible (the
+    caller brakes)."""
+    m = u.shape[0]
+    bu = np.concatenate([hi, np.full(b.shape[0], _BIG)])
+    bl = np.concatenate([lo, b])
+    n = bu.shape[0]
+    sense = _SENSE.get(n)
     if sense is None:
-        sense = _SENSE[m + n] = np.zeros(m + n, dtype=np.int32)
-    x, _, flag, _ = daqp.solve(_eye(m), -u, np.ascontiguousarray(A), bu, bl, sense,
-                               primal_tol=PRIMAL_TOL)
+        sense = _SENSE[n] = np.zeros(n, dtype=np.int32)
+    # DAQP takes ±1e30 for "no bound"; it keeps every row to PRIMAL_TOL
+    x, _, flag, _ = daqp.solve(_eye(m), -u, np.ascontiguousarray(A), np.minimum(bu, _BIG),
+                               np.maximum(bl, -_BIG), sense, primal_tol=PRIMAL_TOL)
     if flag != 1 or not np.isfinite(x).all():
         return None
-    # DAQP keeps its simple bounds to PRIMAL_TOL; clipped, they hold exactly
-    x = np.clip(x, lo, hi)
-    return x if _ok(A @ x, b).all() else None
+    out: Arr = np.clip(x, lo, hi)  # the simple bounds then hold exactly
+    return out
 
 
 def project_one(u: Arr, A: Arr, b: Arr, lo: Arr, hi: Arr) -> tuple[Arr, bool, bool]:

@@ -51,6 +51,9 @@ Mask = NDArray[np.bool_]
 Index = NDArray[np.int64]
 
 _TINY = 1e-12
+#: an unknown (infinite) speed or acceleration limit, as a finite number: a disc that large
+#: is everywhere, and no inf × 0 or inf − inf can reach the QP
+_HUGE = 1e12
 
 
 @dataclass(frozen=True)
@@ -94,6 +97,9 @@ class SafetyParams:
     v_max_m_s: tuple[float, ...] | None = None
     share: float = 0.5
     fence: Fence | None = None
+    #: per command width m: the limits as arrays and the norm of the largest command
+    _limits: dict[int, tuple[Arr, Arr, float]] = field(default_factory=dict, init=False,
+                                                       repr=False, compare=False)
 
     def __post_init__(self) -> None:
         def bad(what: str, found: object) -> SafetyError:
@@ -118,21 +124,31 @@ class SafetyParams:
                                             and (len(lo) != len(hi)
                                                  or any(a > 0 or b < 0 for a, b in zip(lo, hi, strict=True)))):
             raise bad("u_lo <= 0 <= u_hi, both or neither, of one length", (lo, hi))
-        if self.order == 2 and lo is None:
-            raise bad("input limits (u_lo, u_hi) for order 2: the braking barrier needs them",
-                      None)
+        if self.order == 2 and (lo is None or hi is None
+                                or any(a >= 0 or b <= 0 for a, b in zip(lo, hi, strict=True))):
+            raise bad("input limits u_lo < 0 < u_hi for order 2 (the braking barrier brakes "
+                      "with them)", (lo, hi))
         if self.fence is not None and self.fence.cylinder and lo is None:
             raise bad("input limits with a cylinder fence (its discrete-time term needs the "
                       "largest step)", None)
 
     def bounds(self, m: int) -> tuple[Arr, Arr]:
-        """(m,) lower and upper input limits (±inf where unbounded)."""
-        if self.u_lo is None or self.u_hi is None:
-            return np.full(m, -np.inf), np.full(m, np.inf)
-        if len(self.u_lo) != m:
-            raise SafetyError(f"safety: expected input limits for {m} axes, "
-                              f"found {len(self.u_lo)}")
-        return np.array(self.u_lo, dtype=np.float64), np.array(self.u_hi, dtype=np.float64)
+        """(m,) lower and upper input limits (±inf where unbounded); not to be written."""
+        return self._bounds(m)[:2]
+
+    def _bounds(self, m: int) -> tuple[Arr, Arr, float]:
+        got = self._limits.get(m)
+        if got is None:
+            if self.u_lo is None or self.u_hi is None:
+                lo, hi = np.full(m, -np.inf), np.full(m, np.inf)
+            elif len(self.u_lo) != m:
+                raise SafetyError(f"safety: expected input limits for {m} axes, "
+                                  f"found {len(self.u_lo)}")
+            else:
+                lo, hi = np.array(self.u_lo, dtype=np.float64), np.array(self.u_hi,
+                                                                          dtype=np.float64)
+            got = self._limits[m] = (lo, hi, math.sqrt(float(np.sum(np.maximum(-lo, hi) ** 2))))
+        return got
 
     @property
     def brake_accel_m_s2(self) -> float:
@@ -235,8 +251,8 @@ def _own(params: SafetyParams, pos: Arr, u: Arr, vel: Arr | None, drift: Arr | N
                           f"found {m}")
     if gain is not None and gain.shape != (P, dim, m):
         raise SafetyError(f"safety: expected a gain {(P, dim, m)}, found {gain.shape}")
-    lo1, hi1 = params.bounds(m)
-    lo, hi = np.tile(lo1, (P, 1)), np.tile(hi1, (P, 1))
+    lo1, hi1, unorm = params._bounds(m)
+    lo, hi = (lo1[None], hi1[None]) if P == 1 else (np.tile(lo1, (P, 1)), np.tile(hi1, (P, 1)))
     if params.order == 2 and params.v_max_m_s is not None:
         assert vel is not None
         vmax = np.array(params.v_max_m_s[:m], dtype=np.float64)
@@ -244,7 +260,6 @@ def _own(params: SafetyParams, pos: Arr, u: Arr, vel: Arr | None, drift: Arr | N
         hi2 = np.minimum(hi, (vmax - vel) / params.dt_s)
         ok = lo2 <= hi2  # a speed already past its limit: the acceleration limits alone
         lo, hi = np.where(ok, lo2, lo), np.where(ok, hi2, hi)
-    unorm = math.sqrt(float(np.sum(np.maximum(-lo1, hi1) ** 2)))
     if gain is None:
         step = np.full(P, params.dt_s * unorm)
     else:
@@ -262,64 +277,73 @@ def _row_a(own: _Own, owner: Index, e0: Arr, dt: float) -> Arr:
     return out
 
 
-def _disc(e_pose: Arr, vel: Arr, age: Arr, smax: Arr, amax: Arr, dt: float,
-          timed_out: Mask) -> tuple[Arr, Arr, Arr, Arr]:
-    """Where a neighbour can be: per edge the disc centre's offset from its last pose
-    now, its radius now, the centre's move over the coming period and the radius then.
-    Two discs each contain it: A, its last pose grown at its speed limit; B, that pose
-    propagated by its velocity and grown by ½ a τ² (its acceleration limit a; not once
-    timed out: the velocity is no longer trusted). Both are sound; the one that leaves
-    the follower the larger gap at the end of the period is used."""
-    fin = np.isfinite(amax) & ~timed_out
-    a = np.where(fin, amax, 0.0)
-    tau1 = age + dt
-    rA = np.where(age > 0, smax * age, 0.0)  # inf × 0 is 0: a fresh pose is a point
-    rA1 = smax * tau1
-    cB1 = vel * tau1[:, None]
-    rB1 = 0.5 * a * tau1 * tau1
-    gA = np.sqrt((e_pose * e_pose).sum(axis=1)) - rA1
-    dB = e_pose - cB1
-    gB = np.sqrt((dB * dB).sum(axis=1)) - rB1
-    useB = fin & ~(gA >= gB)  # gA NaN or -inf (no speed limit) also picks B
-    centre = np.where(useB[:, None], vel * age[:, None], 0.0)
-    move = np.where(useB[:, None], vel * dt, 0.0)
-    r = np.where(useB, 0.5 * a * age * age, rA)
-    return centre, r, move, np.where(useB, rB1, rA1)
-
-
 def _rows_first(params: SafetyParams, own: _Own, owner: Index, e_pose: Arr, nb: Neighbours
                 ) -> tuple[Arr, Arr, Index]:
     """First order (docs/safety.md, "First order"): per edge, reciprocal
     ``2 e0ᵀΔp ≥ 2 r max‖Δp‖ − σ κ ((‖e0‖ − r)₊² − d²)`` where the neighbour filters too and
     its pose is within ``pose_timeout_s``; otherwise (worst case, whole responsibility)
     ``2 e0ᵀ(Δp − Δc) ≥ (d + r')² − (d + r)² − κ (‖e0‖² − (d + r)²)``; ``κ = α dt``,
-    ``Δp = drift + gain u``."""
+    ``Δp = drift + gain u``; ``e0`` from the disc's centre, ``r`` its radius now, ``r'``
+    and ``Δc`` its radius and its centre's move one period on.
+
+    Where the neighbour can be, two discs (both sound; the one that leaves the follower
+    the larger gap one period on is used): A, its last pose grown at its speed limit; B,
+    that pose propagated by its velocity and grown by ½ a τ² (a its acceleration limit;
+    not once timed out, when the velocity is no longer trusted)."""
     d, dt = params.d_safe_m, params.dt_s
     kappa, R = params.alpha_per_s * dt, params.radius_m
-    if not nb.age_s.any() and nb.cooperative.all():  # every pose fresh, every one filters
-        dist2 = (e_pose * e_pose).sum(axis=1)
-        keep = np.flatnonzero(dist2 <= R * R)
+    age = nb.age_s
+    dist = np.sqrt((e_pose * e_pose).sum(axis=1))
+    if not age.any() and nb.cooperative.all():  # every pose fresh, every one filters
+        keep = np.flatnonzero(dist <= R)
         e0, ow = e_pose[keep], owner[keep]
-        b = -(params.share * kappa) * (dist2[keep] - d * d)
+        b = -(params.share * kappa) * (dist[keep] ** 2 - d * d)
     else:
-        with np.errstate(invalid="ignore", over="ignore"):
-            timed_out = nb.age_s > params.pose_timeout_s
-            centre, r, move, r1 = _disc(e_pose, nb.velocity_m_s, nb.age_s, nb.speed_max_m_s,
-                                        nb.accel_max_m_s2, dt, timed_out)
-            e_all = e_pose - centre
-            dist_all = np.sqrt((e_all * e_all).sum(axis=1))
-            keep = np.flatnonzero(~(dist_all - r > R))  # NaN (an unbounded disc) is in range
-            e0, ow, dist, r, r1, move = (e_all[keep], owner[keep], dist_all[keep], r[keep],
-                                         r1[keep], move[keep])
-            step = own.step_max[ow]
-            recip = (nb.cooperative[keep] & ~timed_out[keep]
-                     & ((r == 0.0) | np.isfinite(step)))
-            # reciprocal: h_true ≥ (‖e0‖ − r)₊² − d² wherever the neighbour is in its disc
-            b_recip = (np.where(r > 0.0, 2.0 * r * step, 0.0)
-                       - (params.share * kappa) * (np.maximum(dist - r, 0.0) ** 2 - d * d))
-            D, D1 = d + r, d + r1
-            b_worst = (2.0 * (e0 * move).sum(axis=1) + D1 * D1 - D * D
-                       - kappa * (dist * dist - D * D))
+        # unknown limits (inf) as a huge finite bound: no inf × 0, and such a disc is
+        # simply everywhere
+        smax = np.minimum(nb.speed_max_m_s, _HUGE)
+        timed_out = age > params.pose_timeout_s
+        r = smax * age
+        r1 = r + smax * dt
+        e0, move = e_pose, None
+        useB = (nb.accel_max_m_s2 < _HUGE) & ~timed_out
+        if useB.any():
+            amax = np.where(useB, nb.accel_max_m_s2, 0.0)
+            tau1 = age + dt
+            cB1 = nb.velocity_m_s * tau1[:, None]
+            dB = e_pose - cB1
+            rB1 = 0.5 * amax * tau1 * tau1
+            useB &= np.sqrt((dB * dB).sum(axis=1)) - rB1 > dist - r1
+            if useB.any():
+                cB = nb.velocity_m_s * age[:, None]
+                e0 = np.where(useB[:, None], e_pose - cB, e_pose)
+                move = np.where(useB[:, None], nb.velocity_m_s * dt, 0.0)
+                r = np.where(useB, 0.5 * amax * age * age, r)
+                r1 = np.where(useB, rB1, r1)
+                dist = np.sqrt((e0 * e0).sum(axis=1))
+        inr = dist - r <= R
+        keep = np.flatnonzero(inr)
+        coop = nb.cooperative & ~timed_out
+        if keep.size < inr.size:
+            e0, dist, r, r1, coop, ow = e0[keep], dist[keep], r[keep], r1[keep], coop[keep], \
+                owner[keep]
+            move = None if move is None else move[keep]
+        else:
+            ow = owner
+        # reciprocal: h_true ≥ (‖e0‖ − r)₊² − d² wherever the neighbour is in its disc;
+        # the robust term needs the follower's largest step (unbounded: the worst case)
+        step = own.step_max[ow]
+        recip = coop & ((r == 0.0) | (step < _HUGE))
+        D = d + r
+        b_recip = (2.0 * r * np.minimum(step, _HUGE)
+                   - (params.share * kappa) * (np.maximum(dist - r, 0.0) ** 2 - d * d))
+        if recip.all():
+            b = b_recip
+        else:
+            D1 = d + r1
+            b_worst = D1 * D1 - D * D - kappa * (dist * dist - D * D)
+            if move is not None:
+                b_worst = b_worst + 2.0 * (e0 * move).sum(axis=1)
             b = np.where(recip, b_recip, b_worst)
     a = _row_a(own, ow, e0, dt)
     if own.drift is not None:
@@ -333,17 +357,16 @@ def _min_accel(s: Arr, c: Arr, abar: Arr, kappa: float, dt: float) -> Arr:
     (``s`` the gap, ``c`` the closing speed, ``ā`` the deceleration available) at
     ``h' ≥ (1 − κ) h`` one period on, exactly for held acceleration: ``h'`` increases with
     the acceleration, so the condition is ``nᵀa ≥`` this bound (docs/safety.md)."""
-    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-        h = s - np.maximum(c, 0.0) ** 2 / (2.0 * abar)
-        target = (1.0 - kappa) * h
-        # still closing at the period's end (closing speed w ≥ 0 then): the largest w with
-        # s − ½ (c + w) dt − w² / (2ā) ≥ target, and the acceleration that leaves it
-        q = s - 0.5 * c * dt - target
-        w = abar * (np.sqrt(0.25 * dt * dt + 2.0 * np.maximum(q, 0.0) / abar) - 0.5 * dt)
-        closing = (c - w) / dt
-        # not enough even stopped within the period: the gap alone must reach the target
-        stopped = 2.0 * (target - s + c * dt) / (dt * dt)
-        out: Arr = np.where(q >= 0.0, closing, stopped)
+    h = s - np.maximum(c, 0.0) ** 2 / (2.0 * abar)
+    target = (1.0 - kappa) * h
+    # still closing at the period's end (closing speed w ≥ 0 then): the largest w with
+    # s − ½ (c + w) dt − w² / (2ā) ≥ target, and the acceleration that leaves it
+    q = s - 0.5 * c * dt - target
+    w = abar * (np.sqrt(0.25 * dt * dt + 2.0 * np.maximum(q, 0.0) / abar) - 0.5 * dt)
+    closing = (c - w) / dt
+    # not enough even stopped within the period: the gap alone must reach the target
+    stopped = 2.0 * (target - s + c * dt) / (dt * dt)
+    out: Arr = np.where(q >= 0.0, closing, stopped)
     return out
 
 
@@ -357,31 +380,46 @@ def _rows_second(params: SafetyParams, own: _Own, owner: Index, e_pose: Arr, nb:
     assert own.vel is not None
     d, dt = params.d_safe_m, params.dt_s
     kappa = params.alpha_per_s * dt
-    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-        age = nb.age_s
+    age = nb.age_s
+    if not age.any() and nb.cooperative.all() and (nb.accel_max_m_s2 < _HUGE).all():
+        # every pose fresh, every neighbour filters: the engine's and lockstep's case
+        dist_all = np.sqrt((e_pose * e_pose).sum(axis=1))
+        keep = np.flatnonzero(dist_all <= params.radius_m)
+        r: Arr | float = 0.0
+        aj, e, dist, ow = nb.accel_max_m_s2[keep], e_pose[keep], dist_all[keep], owner[keep]
+        a_own = np.minimum(np.min(-own.lo[ow], axis=1), np.min(own.hi[ow], axis=1))
+        abar = a_own + aj
+        share = a_own / abar
+        coincident = dist <= _TINY
+        ehat = e / np.where(coincident, 1.0, dist)[:, None]
+        c = -(ehat * (own.vel[ow] - nb.velocity_m_s[keep])).sum(axis=1)
+    else:
+        smax = np.minimum(nb.speed_max_m_s, _HUGE)
         timed_out = age > params.pose_timeout_s
-        recip = nb.cooperative & ~timed_out & np.isfinite(nb.accel_max_m_s2)
+        recip = nb.cooperative & ~timed_out & (nb.accel_max_m_s2 < _HUGE)
         aj = np.where(recip, nb.accel_max_m_s2, 0.0)
         # reciprocal: the pose propagated by its velocity, inflated by ½ a τ², its velocity
-        # known to within a τ; worst case: the last pose, its disc growing at its speed limit
+        # known to within a τ; worst case: the last pose, its disc growing at its speed
+        # limit, which is also how fast it may close in
         centre = np.where(recip[:, None], nb.velocity_m_s * age[:, None], 0.0)
-        r = np.where(recip, 0.5 * aj * age * age, np.where(age > 0, nb.speed_max_m_s * age, 0.0))
+        r_all = np.where(recip, 0.5 * aj * age * age, smax * age)
         e_all = e_pose - centre
         dist_all = np.sqrt((e_all * e_all).sum(axis=1))
-        keep = np.flatnonzero(~(dist_all - r > params.radius_m))
-        recip, aj, r, e, dist, ow = (recip[keep], aj[keep], r[keep], e_all[keep],
+        keep = np.flatnonzero(dist_all - r_all <= params.radius_m)
+        recip, aj, r, e, dist, ow = (recip[keep], aj[keep], r_all[keep], e_all[keep],
                                      dist_all[keep], owner[keep])
         a_own = np.minimum(np.min(-own.lo[ow], axis=1), np.min(own.hi[ow], axis=1))
         abar = a_own + aj
-        share = np.where(recip, a_own / np.maximum(abar, _TINY), 1.0)
-        safe = np.where(dist > _TINY, dist, 1.0)
-        ehat = e / safe[:, None]
+        share = np.where(recip, a_own / abar, 1.0)
+        coincident = dist <= _TINY
+        ehat = e / np.where(coincident, 1.0, dist)[:, None]
         ev = own.vel[ow] - np.where(recip[:, None], nb.velocity_m_s[keep], 0.0)
-        c = -(ehat * ev).sum(axis=1) + aj * age[keep] + np.where(recip, 0.0,
-                                                                 nb.speed_max_m_s[keep])
-        # held acceleration can dip the gap by ā dt²/2 inside a period: kept as margin
-        s = dist - (d + r + 0.5 * abar * dt * dt)
-        b = np.where(dist > _TINY, share * _min_accel(s, c, abar, kappa, dt), np.inf)
+        c = -(ehat * ev).sum(axis=1) + aj * age[keep] + np.where(recip, 0.0, smax[keep])
+    # held acceleration can dip the gap by ā dt²/2 inside a period: kept as margin
+    s = dist - (d + r + 0.5 * abar * dt * dt)
+    b = share * _min_accel(s, c, abar, kappa, dt)
+    if coincident.any():  # no direction to go in: never satisfiable, so a brake
+        b = np.where(coincident, np.inf, b)
     return ehat, b, keep
 
 

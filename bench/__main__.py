@@ -16,7 +16,10 @@ on two cores; ``--quick``: about a minute). Sections:
 * realtime -- the paper scenario as a realtime swarm;
 * mavlink -- vehicles through the bridge at 50 Hz (``bench/bench_mavlink.py``);
 * sessions -- recorder throughput, replay and ``--verify`` speed
-  (``bench/bench_sessions.py``).
+  (``bench/bench_sessions.py``);
+* safety -- the safety filter's CPU per follower-period at 4, 16 and 64 neighbours, beside
+  the unfiltered follower period; the QP solvers it was chosen from; the batch form
+  (``bench/bench_safety.py``).
 
 Each timing is a median over repeats, with min and max where repeated; each section's
 wall time is printed and kept in results.json.
@@ -312,6 +315,12 @@ def bench_sessions(quick: bool) -> list[dict[str, Any]]:
     return run(quick)
 
 
+def bench_safety(quick: bool) -> list[dict[str, Any]]:
+    from bench.bench_safety import run
+
+    return run(quick)
+
+
 SECTIONS: dict[str, Callable[[bool], list[dict[str, Any]]]] = {
     "costs": bench_costs,
     "latency": bench_latency,
@@ -322,6 +331,7 @@ SECTIONS: dict[str, Callable[[bool], list[dict[str, Any]]]] = {
     "realtime": bench_realtime,
     "mavlink": bench_mavlink,
     "sessions": bench_sessions,
+    "safety": bench_safety,
 }
 
 #: the columns printed where a section's rows carry more (all of them go to results.json)
@@ -335,6 +345,9 @@ COLUMNS: dict[str, tuple[str, ...]] = {
                 "latency_p50_ms", "latency_p99_ms", "latency_max_ms", "fresh_p99_ms",
                 "stale_pct", "bridge_cpu_pct",
                 "sim_cpu_pct", "load1", "sustained"),
+    "safety": ("what", "neighbours", "kind", "followers", "us_call", "us_min", "us_max",
+               "active", "qps", "infeasible", "err_max", "viol_max", "wrong",
+               "neighbours_mean", "ms_period", "us_follower"),
 }
 
 
