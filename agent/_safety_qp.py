@@ -26,7 +26,7 @@ import daqp
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["project", "project_enum_one", "project_one"]
+__all__ = ["least_violation", "project", "project_enum_one", "project_one"]
 
 Arr = NDArray[np.float64]
 Mask = NDArray[np.bool_]
@@ -100,6 +100,27 @@ def project(u: Arr, A: Arr, b: Arr, lo: Arr, hi: Arr) -> tuple[Arr, Mask, Mask]:
         else:
             x[i] = xi
     return x, changed, feasible
+
+
+def least_violation(u: Arr, A: Arr, b: Arr, lo: Arr, hi: Arr, weight: float = 1e-6) -> Arr:
+    """When no command meets every row: the command within ``lo``/``hi`` that breaks the
+    rows least, ``min Σ max(0, b_k − a_kᵀx)² + weight ‖x − u‖²`` (slack variables, one
+    DAQP solve; always feasible). For a plant whose drift no input can stop."""
+    m, n = u.shape[0], b.shape[0]
+    if n == 0:
+        out: Arr = np.clip(u, lo, hi)
+        return out
+    H = np.diag(np.concatenate([np.full(m, weight), np.ones(n)]))
+    f = np.concatenate([-weight * u, np.zeros(n)])
+    Ab = np.ascontiguousarray(np.concatenate([A, np.eye(n)], axis=1))
+    bu = np.concatenate([np.minimum(hi, _BIG), np.full(n, _BIG), np.full(n, _BIG)])
+    bl = np.concatenate([np.maximum(lo, -_BIG), np.zeros(n), np.maximum(b, -_BIG)])
+    x, _, flag, _ = daqp.solve(H, f, Ab, bu, bl, np.zeros(m + 2 * n, dtype=np.int32))
+    if flag != 1 or not np.isfinite(x[:m]).all():
+        out = np.clip(u, lo, hi)
+        return out
+    out = np.clip(x[:m], lo, hi)
+    return out
 
 
 # ---------------------------------------------------------------------------- reference

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from agent._safety_qp import project, project_one
+from agent._safety_qp import least_violation, project, project_one
 from agent.errors import SafetyError
 
 __all__ = [
@@ -499,21 +499,22 @@ def _clean(a: Arr, b: Arr) -> tuple[Arr, Arr]:
     return np.where(never[:, None], 0.0, a), np.where(never, 1.0, b)
 
 
-def _brake(params: SafetyParams, own: _Own, w: Index) -> Arr:
-    """The command when no command is safe, for followers ``w``: first order, the input
-    (within the limits) that moves the follower least -- zero for a velocity command;
-    second order, the largest deceleration along −v the limits allow, not past a stop
-    within the period."""
+def _brake(params: SafetyParams, own: _Own, w: Index, u: Arr,
+           rows: list[tuple[Arr, Arr]]) -> Arr:
+    """The command when no command is safe, for followers ``w`` (``u`` their commands,
+    ``rows`` their rows): a velocity command, zero (the nearest to it within the limits,
+    less a known drift); a plant given by its one-period map, whose drift no input may
+    stop, the command that breaks the rows least (:func:`least_violation`); second order,
+    the largest deceleration along −v the limits allow, not past a stop within the
+    period."""
     lo, hi = own.lo[w], own.hi[w]
     if params.order == 1:
+        if own.gain is not None:
+            return np.array([least_violation(u[i], a, b, lo[i], hi[i])
+                             for i, (a, b) in enumerate(rows)])
         if own.drift is None:
             return np.clip(np.zeros_like(lo), lo, hi)
-        gain = own.gain[w] if own.gain is not None else None
-        if gain is None:
-            rest = -own.drift[w] / params.dt_s
-        else:
-            rest = -np.einsum("pmd,pd->pm", np.linalg.pinv(gain), own.drift[w])
-        return np.clip(rest, lo, hi)
+        return np.clip(-own.drift[w] / params.dt_s, lo, hi)
     assert own.vel is not None
     want = -own.vel[w] / params.dt_s
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -563,7 +564,7 @@ def filter_command(params: SafetyParams, position: Arr, u: Arr, neighbours: Neig
                           pos - neighbours.position_m, neighbours)
     x, changed, feasible = project_one(uu[0], a, b, own.lo[0], own.hi[0])
     if not feasible:
-        x = _brake(params, own, np.zeros(1, dtype=np.int64))[0]
+        x = _brake(params, own, np.zeros(1, dtype=np.int64), uu, [(a, b)])[0]
     return Filtered(x, changed, not feasible, int(keep.size))
 
 
@@ -615,7 +616,8 @@ def filter_batch(params: SafetyParams, position: Arr, u: Arr, *, velocity: Arr |
     infeasible = ~feasible
     if infeasible.any():
         w = np.flatnonzero(infeasible)
-        x[w] = _brake(params, own, w)
+        live = [(A[i][bb[i] > -np.inf], bb[i][bb[i] > -np.inf]) for i in w.tolist()]
+        x[w] = _brake(params, own, w, uu[w], live)
     return BatchFiltered(x, changed | infeasible, infeasible,
                          np.stack([i[keep], j[keep]], axis=1))
 

@@ -403,3 +403,24 @@ def test_wrong_shapes_are_refused() -> None:
         filter_command(VEL, np.zeros(2), np.zeros(2), _nb(np.zeros((1, 3))))
     with pytest.raises(SafetyError, match="order 2 needs the velocity"):
         filter_command(ACC, np.zeros(2), np.zeros(2), Neighbours.none(2))
+
+
+def test_lti_plant_without_authority_breaks_the_rows_least() -> None:
+    """A one-input plant that drifts toward its neighbour, its input across the line of
+    centres: no input is safe; it is flagged, and the command is the one that breaks the
+    row least (a scan over inputs finds none better) -- braking means nothing to a drift."""
+    params = SafetyParams(d_safe_m=0.3, radius_m=2.0, alpha_per_s=5.0, pose_timeout_s=1.0,
+                          dt_s=DT, u_lo=(-3.0,), u_hi=(3.0,))
+    pos, other = np.array([0.0, 0.0]), np.array([0.35, 0.0])
+    drift = np.array([0.02, 0.0])  # toward the neighbour, 2 m/s
+    gain = np.array([[0.1 * DT], [DT]])  # mostly across
+    out = filter_command(params, pos, np.array([0.0]), _nb(other), drift=drift, gain=gain)
+    assert out.infeasible and np.isfinite(out.u).all()
+    e = pos - other
+    kappa = params.alpha_per_s * DT
+
+    def violation(v: float) -> float:
+        return max(0.0, -0.5 * kappa * (e @ e - 0.09) - 2 * e @ (drift + gain[:, 0] * v))
+
+    scan = min(violation(v) for v in np.linspace(-3, 3, 6001))
+    assert violation(float(out.u[0])) <= scan + 1e-9
