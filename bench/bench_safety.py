@@ -206,7 +206,7 @@ def _solvers() -> dict[str, Callable[[QP], Arr | None]]:
             u, A, b, lo, hi = q
             r = proxsuite.proxqp.dense.solve(H=np.eye(u.size), g=-u, A=None, b=None, C=A,
                                              l=b, u=np.full(b.size, 1e20), l_box=lo,
-                                             u_box=hi, eps_abs=1e-9, eps_rel=0.0)
+                                             u_box=hi, eps_abs=1e-9, eps_rel=0.0, max_iter=200)
             if r.info.status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED:
                 return None
             return np.asarray(r.x)
