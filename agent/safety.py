@@ -17,11 +17,14 @@ gives ``h_{k+1} ≥ (1 − α dt) h_k``: the discrete-time barrier condition, no
 approximation of the continuous one (``α dt ≤ 1``). A stale neighbour is a disc around
 where it can be (its last pose, or that pose propagated by its velocity), and the rows
 hold for every position in the disc. **Second order** (``order=2``: ``u`` drives the
-acceleration): the braking-distance barrier ``h = √(2 ā (‖e‖ − D)) + d‖e‖/dt`` (Wang,
-Ames & Egerstedt 2017), which respects the acceleration limits; ``ḣ ≥ −α h`` is one
-linear row in ``u``. docs/safety.md writes down each condition and why it is sufficient.
+acceleration): the braking-distance barrier ``h = s − max(0, c)² / (2 ā)`` along the
+constraint's normal (gap ``s``, closing speed ``c``, deceleration ``ā`` the limits
+allow), which respects the acceleration limits; ``h' ≥ (1 − α dt) h`` one period on is
+one linear row in ``u`` with a closed-form bound. docs/safety.md writes down each
+condition and why it is sufficient.
 
-Pure numpy; no state between calls. Nothing here reads the clock: pose ages come in.
+Pure numpy (and DAQP); no state between calls. Nothing here reads the clock: pose ages
+come in.
 """
 
 from __future__ import annotations
