@@ -6,13 +6,14 @@ Modules (each lists its public names in ``__all__``): ``scenario`` (load and val
 ``core`` (one agent's controller), ``wire`` (records and keys), ``bus`` (Zenoh and
 in-memory buses), ``plant`` (plant backends by URI scheme, found through entry points),
 ``runtime`` (agents and the clock on a bus), ``inbox`` (what bus callbacks hand to an
-agent's loop), ``lockstep`` and ``realtime`` (the two clocks' protocols),
-``metrics``, ``generate``, ``errors``.
+agent's loop), ``lockstep`` and ``realtime`` (the two clocks' protocols), ``safety``
+(the safety filter: a barrier QP on each follower's command), ``metrics``, ``generate``,
+``errors``.
 Imports ``sim_plant`` only, in any form.
 """
 
 __all__ = [
     "bus", "core", "coupling", "engine", "errors", "generate", "graph", "inbox", "lockstep",
-    "metrics", "observer", "plant", "realtime", "runtime", "scenario", "synthesis", "topology",
-    "trigger", "wire",
+    "metrics", "observer", "plant", "realtime", "runtime", "safety", "scenario", "synthesis",
+    "topology", "trigger", "wire",
 ]
