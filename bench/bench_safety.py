@@ -19,8 +19,8 @@ neighbours in range, ``d_safe`` 0.5 m, ``radius`` 3 m, α 5/s, dt 0.01 s, input 
   unsafe), plus boxed-in infeasible ones, given to each solver installed: the chosen
   one (closed form, then DAQP), DAQP alone, the enumeration of active sets (the exact
   reference), quadprog, proxsuite, piqp, clarabel and OSQP (``pip install -e
-  '.[solvers]'``). ``us_call`` CPU µs per QP; ``err_max`` the largest distance from the
-  reference's answer; ``viol_max`` the largest constraint violation; ``wrong`` the QPs
+  '.[solvers]'``), one pass each. ``us_call`` mean CPU µs per QP, ``us_max`` the slowest;
+  ``err_max`` the largest distance from the reference's answer; ``viol_max`` the largest constraint violation; ``wrong`` the QPs
   where a solver failed, returned NaN or misjudged feasibility.
 * ``batch``: :func:`agent.safety.filter_batch` for a whole swarm at once (the engine's
   call), 10 to 10,000 followers at a density of about 8 neighbours in range each; µs per
@@ -32,7 +32,6 @@ neighbours in range, ``d_safe`` 0.5 m, ``radius`` 3 m, α 5/s, dt 0.01 s, input 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import statistics
 import time
@@ -273,39 +272,39 @@ def _solvers() -> dict[str, Callable[[QP], Arr | None]]:
 
 
 def bench_solvers(quick: bool) -> list[dict[str, Any]]:
+    """One pass of each solver over the corpus, each QP timed (CPU), within a budget of
+    CPU seconds per solver: a solver that is slow on some QPs (proxsuite on infeasible
+    ones: seconds each) is reported on those it reached (``qps``)."""
     corpus = _qp_corpus(quick)
-    ref = {i: _solvers()["enumeration"](q) for i, (q, _) in enumerate(corpus)}
+    solvers = _solvers()
+    ref = [solvers["enumeration"](q) for q, _ in corpus]
+    budget = 3.0 if quick else 10.0
     rows = []
-    repeats = 3 if quick else 5
-    for name, solve in _solvers().items():
-        wrong, err, viol = 0, 0.0, 0.0
-        for i, (q, feasible) in enumerate(corpus):
+    for name, solve in solvers.items():
+        wrong, err, viol, times = 0, 0.0, 0.0, []
+        for (q, feasible), r in zip(corpus, ref, strict=True):
+            if sum(times) > budget:
+                break
+            t0 = time.thread_time()
             try:
                 x = solve(q)
             except Exception:
-                wrong += 1
-                continue
+                x = np.array([np.nan])
+            times.append(time.thread_time() - t0)
             if (x is not None) != feasible or (x is not None and not np.isfinite(x).all()):
                 wrong += 1
                 continue
             if x is not None:
-                r = ref[i]
                 assert r is not None
                 _, A, b, lo, hi = q
                 err = max(err, float(np.abs(x - r).max()))
                 viol = max(viol, float(max((b - A @ x).max(initial=0.0), (lo - x).max(),
                                            (x - hi).max())))
-
-        def loop(solve: Callable[[QP], Arr | None] = solve) -> None:
-            for q, _ in corpus:
-                with contextlib.suppress(Exception):
-                    solve(q)
-
-        med, lo_t, hi_t = _per_call(loop, len(corpus), repeats)
-        rows.append({"what": "solver", "kind": name, "qps": len(corpus),
-                     "infeasible": sum(not f for _, f in corpus), "us_call": med,
-                     "us_min": lo_t, "us_max": hi_t, "err_max": err, "viol_max": viol,
-                     "wrong": wrong})
+        done = corpus[:len(times)]
+        rows.append({"what": "solver", "kind": name, "qps": len(times),
+                     "infeasible": sum(not f for _, f in done),
+                     "us_call": 1e6 * statistics.fmean(times), "us_max": 1e6 * max(times),
+                     "err_max": err, "viol_max": viol, "wrong": wrong})
     return rows
 
 
