@@ -29,6 +29,9 @@ opening the Zenoh session, which ``wall_incl_startup_s`` includes).
 session, then re-running every follower), in this process; ``x_realtime`` = session span
 / its wall time.
 
+*read_session*: :func:`corral.session.read_session`, what the summary, the report and
+verify read a session with (the scan, and every message decoded and validated).
+
     python -m bench.bench_sessions [--quick]
 """
 
@@ -260,7 +263,7 @@ def _corral(*args: str) -> list[str]:
 def _read_back(path: Path, pool: Traffic, last: Traffic, pooled: int) -> tuple[int, bool]:
     """Messages of the traffic recorded, and whether the file is complete and each topic
     holds exactly the bytes sent on it, in order."""
-    from corral.recover import RawMessage, RawScan
+    from corral.scan import RawMessage, RawScan
 
     sent: dict[str, list[bytes]] = {}
     for i in range(pooled):
@@ -482,6 +485,24 @@ def bench_verify(session: Path, repeats: int, what: str) -> dict[str, Any]:
                 x_realtime=span / med, wall_s=med, wall_min_s=lo, wall_max_s=hi)
 
 
+def bench_read(session: Path, repeats: int, what: str) -> dict[str, Any]:
+    """:func:`corral.session.read_session`: what the summary, the report and verify read
+    the file with (every message decoded and validated)."""
+    from corral.replay import UNTIMED_KINDS
+    from corral.session import read_session
+
+    walls, messages = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        messages = read_session(session).messages
+        walls.append(time.perf_counter() - t0)
+    stamps = [m.log_time_ns for m in messages if m.kind not in UNTIMED_KINDS]
+    span = (max(stamps) - min(stamps)) / 1e9
+    med, lo, hi = _spread(walls)
+    return _row(what=what, messages=len(messages), msg_s=len(messages) / med,
+                x_realtime=span / med, wall_s=med, wall_min_s=lo, wall_max_s=hi)
+
+
 def _session(tmp: Path, name: str, argv: list[str]) -> Path:
     out = tmp / name
     proc = subprocess.run(_corral(*argv, "--out", str(out), "--quiet"), cwd=ROOT,
@@ -508,6 +529,7 @@ def run(quick: bool) -> list[dict[str, Any]]:
             rows.append(bench_replay_zenoh(path, repeats, tmp, f"replay zenoh afap {name}"))
             rows.append(bench_replay_memory(path, repeats, f"replay memory afap {name}"))
             rows.append(bench_verify(path, repeats, f"verify {name}"))
+            rows.append(bench_read(path, repeats, f"read_session {name}"))
     return rows
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 from typing import Any, Final
 
-from corral.recover import RawSchema
+from corral.scan import RawSchema
 
 __all__ = ["FOXGLOVE_ENUMS", "FOXGLOVE_TYPES", "raw_schema", "schema"]
 

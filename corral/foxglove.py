@@ -39,7 +39,6 @@ import math
 import os
 import queue
 import threading
-import typing
 from collections import deque
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -54,7 +53,8 @@ from agent import wire
 from agent.bus import Bus
 from agent.errors import CorralError, SessionError, WireError
 from corral._foxglove_schemas import FOXGLOVE_ENUMS, FOXGLOVE_TYPES, raw_schema, schema
-from corral.recover import RawChannel, RawMessage, RawMetadata, RawScan, RawWriter
+from corral.scan import RawChannel, RawMessage, RawMetadata, RawScan
+from corral.session import RawWriter, corral_kind
 
 if TYPE_CHECKING:
     from foxglove.websocket import ChannelView, Client, ServerListener
@@ -300,14 +300,8 @@ class SceneBuilder:
                 msg("tf", {"transforms": tfs}), msg("poses", poses)]
 
 
-_KIND_OF_SCHEMA: Final[dict[str, str]] = {
-    f"corral.{cls.__name__}": cls.kind for cls in typing.get_args(wire.Record)
-}
-
-
 def _decode(msg: RawMessage) -> wire.Record | None:
-    schema_ = msg.channel.schema
-    kind = _KIND_OF_SCHEMA.get(schema_.name) if schema_ is not None else None
+    kind = corral_kind(msg)
     if kind is None:
         return None
     try:

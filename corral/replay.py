@@ -26,7 +26,6 @@ import json
 import os
 import threading
 import time
-import typing
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,27 +34,18 @@ from typing import Final
 from agent import wire
 from agent.bus import Bus, Token
 from agent.errors import CorralError, SessionError, WireError
-from corral.recover import RawMessage, RawMetadata, RawScan, ScanStatus
-from corral.session import METADATA_NAME, SessionMeta
+from corral.scan import RawMessage, RawMetadata, RawScan, ScanStatus
+from corral.session import METADATA_NAME, SessionMeta, corral_kind
 
-__all__ = ["ReplayError", "ReplayStats", "corral_kind", "read_meta", "replay", "retarget"]
+__all__ = ["ReplayError", "ReplayStats", "read_meta", "replay", "retarget"]
 
 #: record kinds whose stamp is not a time on the session's clock (an ack's is 0, a
 #: presence record's the recorder's guess); every other kind's is
 UNTIMED_KINDS: Final = frozenset({"ack", "presence"})
-_KIND_OF_SCHEMA: Final[dict[str, str]] = {
-    f"corral.{cls.__name__}": cls.kind for cls in typing.get_args(wire.Record)
-}
 
 
 class ReplayError(CorralError, RuntimeError):
     """A replay cannot start or go on (nobody expected said hello, bad speed)."""
-
-
-def corral_kind(msg: RawMessage) -> str | None:
-    """The record kind of a message on a Corral channel (``beacon``...), else None."""
-    schema = msg.channel.schema
-    return _KIND_OF_SCHEMA.get(schema.name) if schema is not None else None
 
 
 def retarget(topic: str, swarm: str | None) -> str:

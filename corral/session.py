@@ -1,4 +1,4 @@
-"""The MCAP session format: what ``corral sim`` and ``corral record`` write.
+"""The MCAP session format: what ``corral sim`` and ``corral record`` write, and reading it.
 
 A session is one MCAP file. Every message is a wire record as its JSON bytes
 (message encoding ``json``), on a channel whose topic is the record's key expression
@@ -7,60 +7,60 @@ A session is one MCAP file. Every message is a wire record as its JSON bytes
 ``log_time`` and ``publish_time`` are the record's ``stamp_ns``. One metadata record
 named ``corral`` describes the run (:class:`SessionMeta`).
 
+Writing goes through the ``mcap`` package's writer: :class:`SessionWriter` for records,
+:class:`RawWriter` for raw records (a recovered file, a copy with a Foxglove scene).
+Reading goes through :class:`corral.scan.RawScan`, as every reader of sessions does.
+
 Crash safety: the metadata is written and flushed before any message, chunks are
 small, and :meth:`SessionWriter.write` closes the chunk in progress and flushes the
 file once ``flush_interval_s`` has passed, so a recorder killed with SIGKILL loses
-about that much. :func:`read_session` reads such a file: it falls back from the
-indexed reader to a linear scan that keeps every complete chunk.
+about that much. :func:`read_session` reads such a file: every complete chunk.
 """
 
 from __future__ import annotations
 
 import enum
-import io
 import json
 import math
 import os
-import struct
 import time
 import typing
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import TracebackType
 from typing import IO, Any, Final, NamedTuple
 
-import zstandard
-from mcap.exceptions import McapError
-from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from agent import wire
 from agent.errors import SessionError, WireError
+from corral.scan import RawChannel, RawItem, RawMessage, RawMetadata, RawScan, RawSchema
 
 __all__ = [
     "CLOCKS",
     "METADATA_NAME",
+    "RawWriter",
     "Session",
     "SessionMessage",
     "SessionMeta",
     "SessionWriter",
+    "corral_kind",
     "read_session",
 ]
 
 METADATA_NAME: Final = "corral"
 FORMAT_VERSION: Final = "1"
 CLOCKS: Final = ("sim", "lockstep", "realtime")
-_MAGIC: Final = b"\x89MCAP0\r\n"
 _KIND_OF_SCHEMA: Final[dict[str, str]] = {
     f"corral.{cls.__name__}": cls.kind for cls in typing.get_args(wire.Record)
 }
-# What a damaged file can make the mcap readers, zstd or lz4 (RuntimeError) raise.
-_DAMAGE: Final = (
-    McapError, zstandard.ZstdError, struct.error, ValueError, KeyError, IndexError, EOFError,
-    RuntimeError,
-)
+
+
+def corral_kind(msg: RawMessage) -> str | None:
+    """The record kind of a message on a Corral channel (``beacon``...), else None."""
+    schema = msg.channel.schema
+    return _KIND_OF_SCHEMA.get(schema.name) if schema is not None else None
 
 
 @dataclass(frozen=True, slots=True)
@@ -270,6 +270,79 @@ class SessionWriter:
             self._file.close()
 
 
+class RawWriter:
+    """Writes an MCAP file from raw records: a context manager; leaving it finishes the
+    file (summary and indexes), even on an exception. Schemas and channels are
+    registered on first use. Small zstd chunks, like :class:`SessionWriter`.
+    Not thread-safe.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], *, profile: str = "",
+                 library: str = "corral", chunk_size: int = 256 * 1024) -> None:
+        self.path = Path(path)
+        try:
+            self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 (closed in close)
+        except OSError as exc:
+            raise SessionError(f"{self.path}: cannot create: {exc.strerror or exc}") from None
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer.start(profile=profile, library=library)
+        self._schemas: dict[RawSchema, int] = {}
+        self._channels: dict[RawChannel, int] = {}
+        self._closed = False
+        self.n_messages = 0
+
+    def __enter__(self) -> RawWriter:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    def _channel_id(self, ch: RawChannel) -> int:
+        known = self._channels.get(ch)
+        if known is not None:
+            return known
+        schema_id = 0
+        if ch.schema is not None:
+            schema_id = self._schemas.get(ch.schema, 0)
+            if not schema_id:
+                schema_id = self._writer.register_schema(
+                    name=ch.schema.name, encoding=ch.schema.encoding, data=ch.schema.data)
+                self._schemas[ch.schema] = schema_id
+        cid: int = self._writer.register_channel(
+            topic=ch.topic, message_encoding=ch.message_encoding, schema_id=schema_id,
+            metadata=dict(ch.metadata))
+        self._channels[ch] = cid
+        return cid
+
+    def write(self, item: RawItem) -> None:
+        """Append a message or a metadata record."""
+        if self._closed:
+            raise SessionError(f"{self.path}: writer is closed")
+        try:
+            if isinstance(item, RawMetadata):
+                self._writer.add_metadata(item.name, dict(item.entries))
+                return
+            self._writer.add_message(channel_id=self._channel_id(item.channel),
+                                     log_time=item.log_time, data=item.data,
+                                     publish_time=item.publish_time, sequence=item.sequence)
+        except OSError as exc:
+            raise SessionError(f"{self.path}: cannot write: {exc.strerror or exc}") from None
+        self.n_messages += 1  # metadata returned above
+
+    def close(self) -> None:
+        """Finish and close the file; closing twice is a no-op."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._writer.finish()  # type: ignore[no-untyped-call]
+        except OSError as exc:
+            raise SessionError(f"{self.path}: cannot finish: {exc.strerror or exc}") from None
+        finally:
+            self._file.close()
+
+
 class SessionMessage(NamedTuple):
     """One decoded message of a session."""
 
@@ -301,141 +374,61 @@ class Session:
     n_foxglove: int = 0
 
 
-class _Collector:
-    def __init__(self) -> None:
-        self.metadata: dict[str, str] | None = None
-        self.schemas: dict[int, Schema] = {}
-        self.channels: dict[int, Channel] = {}
-        self.messages: list[SessionMessage] = []
-        self.n_undecodable = 0
-        self.n_foxglove = 0
-        self.examples: list[str] = []
-
-    def meta(self, rec: Metadata) -> None:
-        if rec.name == METADATA_NAME and self.metadata is None:
-            self.metadata = dict(rec.metadata)
-
-    def message(self, schema: Schema | None, channel: Channel, msg: Message) -> None:
-        kind = _KIND_OF_SCHEMA.get(schema.name) if schema is not None else None
-        if kind is None and schema is not None and schema.name.startswith("foxglove."):
-            self.n_foxglove += 1  # derived scene channels (corral.foxglove)
-            return
-        if kind is None:
-            self._skip(f"{channel.topic}: no corral schema")
-            return
-        try:
-            rec = wire.decode(kind, msg.data)
-        except WireError as exc:
-            self._skip(f"{channel.topic} @ {msg.log_time}: {exc}")
-            return
-        self.messages.append(SessionMessage(channel.topic, kind, msg.log_time, rec))
-
-    def _skip(self, why: str) -> None:
-        self.n_undecodable += 1
-        if len(self.examples) < 5:
-            self.examples.append(why)
-
-    def chunk_records(self, records: list[Any]) -> None:
-        for rec in records:
-            if isinstance(rec, Schema):
-                self.schemas[rec.id] = rec
-            elif isinstance(rec, Channel):
-                self.channels[rec.id] = rec
-            elif isinstance(rec, Message):
-                channel = self.channels.get(rec.channel_id)
-                if channel is None:
-                    self._skip(f"message on unknown channel {rec.channel_id}")
-                    continue
-                self.message(self.schemas.get(channel.schema_id), channel, rec)
-            elif isinstance(rec, Metadata):
-                self.meta(rec)
-
-
-def _read_indexed(stream: IO[bytes]) -> _Collector:
-    reader = make_reader(stream, validate_crcs=True)
-    out = _Collector()
-    for rec in reader.iter_metadata():
-        out.meta(rec)
-    for schema, channel, msg in reader.iter_messages(log_time_order=False):
-        out.message(schema, channel, msg)
-    return out
-
-
-def _read_linear(stream: IO[bytes], size: int) -> tuple[_Collector, str | None]:
-    """Scan record by record, keeping every chunk whose CRC checks; stop at the first
-    record that cannot be parsed (a cut-off file ends in one)."""
-    out = _Collector()
-    problem: str | None = None
-    records: Iterator[Any] = StreamReader(
-        stream, emit_chunks=True, record_size_limit=max(size, 1)
-    ).records
-    while True:
-        try:
-            rec = next(records)
-        except StopIteration:
-            break
-        except _DAMAGE as exc:
-            problem = f"unreadable record near byte {stream.tell()}: {str(exc) or type(exc).__name__}"
-            break
-        if isinstance(rec, Chunk):
-            try:
-                inner = breakup_chunk(rec, validate_crc=True)
-            except _DAMAGE as exc:
-                problem = f"damaged chunk skipped: {str(exc) or type(exc).__name__}"
-                continue
-            out.chunk_records(inner)
-        else:
-            out.chunk_records([rec])
-    return out, problem
-
-
-def _read_stream(stream: IO[bytes], p: Path) -> tuple[_Collector, bool, str | None]:
-    size = stream.seek(0, io.SEEK_END)
-    stream.seek(0)
-    if stream.read(len(_MAGIC)) != _MAGIC:
-        raise SessionError(f"{p}: not an MCAP file (expected the MCAP magic at its start)")
-    stream.seek(max(size - len(_MAGIC), 0))
-    complete = size >= 2 * len(_MAGIC) and stream.read(len(_MAGIC)) == _MAGIC
-    problem: str | None = "file ends without the MCAP footer (cut off)"
-    if complete:
-        stream.seek(0)
-        try:
-            return _read_indexed(stream), False, None
-        except _DAMAGE as exc:
-            problem = f"index unreadable: {str(exc) or type(exc).__name__}"
-    stream.seek(0)
-    collected, linear_problem = _read_linear(stream, size)
-    return collected, True, "; ".join(s for s in (problem, linear_problem) if s)
-
-
 def read_session(path: str | os.PathLike[str]) -> Session:
-    """Read a session file, tolerating a cut-off or damaged tail.
+    """Read a session file, tolerating a cut-off or damaged tail (:class:`RawScan`).
 
     Raises :class:`SessionError` if the file cannot be opened, is not MCAP, or has no
     ``corral`` metadata record.
     """
     p = Path(path)
-    try:
-        with open(p, "rb") as stream:
-            collected, truncated, problem = _read_stream(stream, p)
-    except OSError as exc:
-        if isinstance(exc, SessionError):
-            raise
-        raise SessionError(f"{p}: cannot read session file: {exc}") from None
-    if collected.metadata is None:
+    scan = RawScan(p)
+    metadata: dict[str, str] | None = None
+    messages: list[SessionMessage] = []
+    skipped: list[str] = []
+    n_undecodable = n_foxglove = 0
+    kinds = _KIND_OF_SCHEMA
+    for item in scan:
+        if not isinstance(item, RawMessage):
+            if item.name == METADATA_NAME and metadata is None:
+                metadata = dict(item.entries)
+            continue
+        schema = item.channel.schema
+        kind = kinds.get(schema.name) if schema is not None else None
+        if kind is None:
+            if schema is not None and schema.name.startswith("foxglove."):
+                n_foxglove += 1  # derived scene channels (corral.foxglove)
+                continue
+            why = f"{item.channel.topic}: no corral schema"
+        else:
+            try:
+                rec = wire.decode(kind, item.data)
+            except WireError as exc:
+                why = f"{item.channel.topic} @ {item.log_time}: {exc}"
+            else:
+                messages.append(SessionMessage(item.channel.topic, kind, item.log_time, rec))
+                continue
+        n_undecodable += 1
+        if len(skipped) < 5:
+            skipped.append(why)
+    st = scan.status
+    if st.messages_orphaned:
+        n_undecodable += st.messages_orphaned
+        if len(skipped) < 5:
+            skipped.append(f"{st.messages_orphaned} messages on channels lost with a damaged "
+                           f"chunk")
+    if metadata is None:
         raise SessionError(
             f"{p}: no {METADATA_NAME!r} metadata record; not a Corral session"
-            + (f" ({problem})" if problem else "")
+            + (f" ({st.problem})" if st.problem else "")
         )
-    meta = SessionMeta.from_metadata(collected.metadata, str(p))
     return Session(
         path=p,
-        meta=meta,
-        messages=collected.messages,
-        truncated=truncated,
-        n_read=len(collected.messages),
-        n_undecodable=collected.n_undecodable,
-        problem=problem or None,
-        undecodable_examples=collected.examples,
-        n_foxglove=collected.n_foxglove,
+        meta=SessionMeta.from_metadata(metadata, str(p)),
+        messages=messages,
+        truncated=st.truncated or bool(st.problems),
+        n_read=len(messages),
+        n_undecodable=n_undecodable,
+        problem=st.problem,
+        undecodable_examples=skipped,
+        n_foxglove=n_foxglove,
     )

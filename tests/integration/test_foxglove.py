@@ -16,8 +16,8 @@ from websockets.sync.client import connect
 
 from agent.errors import CorralError
 from corral.foxglove import FOXGLOVE_ENUMS, FOXGLOVE_TYPES, LINE_LOOP, add_scene, schema, serve_live
-from corral.recover import RawMessage, RawScan
 from corral.replay import replay
+from corral.scan import RawMessage, RawScan
 from corral.session import read_session
 from tests.integration.sessiontools import client, hub, run, sim_session
 

@@ -21,9 +21,10 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from agent.wire import Ack, decode
-from corral.recover import RawMessage, RawScan, recover
+from corral.recover import recover
 from corral.replay import replay
 from corral.report import write_report
+from corral.scan import RawMessage, RawScan
 from corral.session import read_session
 from corral.summary import summarize
 from tests.conftest import PAPER, ROOT

@@ -17,8 +17,8 @@ import pytest
 from agent.bus import MemoryBus
 from corral.cli import main as corral_main
 from corral.recorder import run_recorder
-from corral.recover import RawMessage, RawScan
 from corral.replay import read_meta, replay
+from corral.scan import RawMessage, RawScan
 from corral.session import SessionMeta, read_session
 from tests.integration.sessiontools import client, hub, lockstep_session, run
 

@@ -13,7 +13,8 @@ from pathlib import Path
 import pytest
 
 from corral.cli import main as corral_main
-from corral.recover import RawMessage, RawScan, RawWriter
+from corral.scan import RawMessage, RawScan
+from corral.session import RawWriter
 from corral.verify import verify
 from tests.conftest import PAPER
 from tests.integration.sessiontools import lockstep_session, run, sim_session
