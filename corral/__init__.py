@@ -3,10 +3,11 @@
 The ``corral`` command (:mod:`corral.cli`, also ``python -m corral``), the swarm launcher
 (:mod:`corral.swarm`), the Zenoh router and certificates for sites beyond one machine
 (:mod:`corral.router`), and recorded sessions: the MCAP format (:mod:`corral.session`),
-the recorder, recovery of cut files, the summary and the report, replay and verify,
-Foxglove, and MAVLink tlog import. May import every package below it
+the one scanner every reader of them uses (:mod:`corral.scan`), the recorder, recovery
+of cut files, the summary and the report, replay and verify, Foxglove, and MAVLink tlog
+import. May import every package below it
 (``bridge``, ``agent``, ``sim_plant``).
 """
 
-__all__ = ["cli", "recorder", "recover", "replay", "report", "router", "session", "summary",
-           "swarm", "tlog", "verify"]
+__all__ = ["cli", "recorder", "recover", "replay", "report", "router", "scan", "session",
+           "summary", "swarm", "tlog", "verify"]
