@@ -28,6 +28,9 @@ opening the Zenoh session, which ``wall_incl_startup_s`` includes).
 *verify*: :func:`corral.verify.verify`, what ``corral replay --verify`` runs (reading the
 session, then re-running every follower), in this process; ``x_realtime`` = session span
 / its wall time.
+For the rows run in this process (replay on the in-memory bus, verify, read_session)
+``cpu_us_msg`` is the CPU time of the thread (where the in-memory subscriber runs too)
+per message: less disturbed than wall time by a busy machine.
 
 *read_session*: :func:`corral.session.read_session`, what the summary, the report and
 verify read a session with (the scan, and every message decoded and validated).
@@ -400,7 +403,7 @@ def bench_replay_memory(session: Path, repeats: int, what: str) -> dict[str, Any
     from agent.bus import MemoryBus
     from corral.replay import replay
 
-    walls, published, span = [], 0, 0.0
+    walls, cpus, published, span = [], [], 0, 0.0
     for _ in range(repeats):
         bus = MemoryBus()
         seen = [0]
@@ -409,14 +412,17 @@ def bench_replay_memory(session: Path, repeats: int, what: str) -> dict[str, Any
             seen[0] += 1
 
         bus.subscribe(f"corral/{SWARM}/**", on_msg)
+        cpu0 = time.thread_time()
         stats = replay(session, bus, speed=None)
+        cpus.append(time.thread_time() - cpu0)
         if seen[0] != stats.published:
             raise RuntimeError(f"{what}: {stats.published} published, {seen[0]} delivered")
         walls.append(stats.wall_s)
         published, span = stats.published, stats.span_s
     med, lo, hi = _spread(walls)
     return _row(what=what, messages=published, msg_s=published / med, x_realtime=span / med,
-                wall_s=med, wall_min_s=lo, wall_max_s=hi)
+                cpu_us_msg=1e6 * statistics.median(cpus) / published, wall_s=med,
+                wall_min_s=lo, wall_max_s=hi)
 
 
 _DESCRIBE: Final = re.compile(r"replayed (\d+) messages .*\(([\d.]+) s of session\) in ([\d.]+) s")
@@ -473,15 +479,17 @@ def bench_verify(session: Path, repeats: int, what: str) -> dict[str, Any]:
     messages = read_session(session).messages
     stamps = [m.log_time_ns for m in messages if m.kind not in UNTIMED_KINDS]
     span = (max(stamps) - min(stamps)) / 1e9
-    walls = []
+    walls, cpus = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), time.thread_time()
         report = verify(session)
         walls.append(time.perf_counter() - t0)
+        cpus.append(time.thread_time() - cpu0)
         if not report.identical:
             raise RuntimeError(f"{what}: {report.describe()}")
     med, lo, hi = _spread(walls)
     return _row(what=what, messages=len(messages), msg_s=len(messages) / med,
+                cpu_us_msg=1e6 * statistics.median(cpus) / len(messages),
                 x_realtime=span / med, wall_s=med, wall_min_s=lo, wall_max_s=hi)
 
 
@@ -491,15 +499,17 @@ def bench_read(session: Path, repeats: int, what: str) -> dict[str, Any]:
     from corral.replay import UNTIMED_KINDS
     from corral.session import read_session
 
-    walls, messages = [], []
+    walls, cpus, messages = [], [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), time.thread_time()
         messages = read_session(session).messages
         walls.append(time.perf_counter() - t0)
+        cpus.append(time.thread_time() - cpu0)
     stamps = [m.log_time_ns for m in messages if m.kind not in UNTIMED_KINDS]
     span = (max(stamps) - min(stamps)) / 1e9
     med, lo, hi = _spread(walls)
     return _row(what=what, messages=len(messages), msg_s=len(messages) / med,
+                cpu_us_msg=1e6 * statistics.median(cpus) / len(messages),
                 x_realtime=span / med, wall_s=med, wall_min_s=lo, wall_max_s=hi)
 
 
