@@ -10,4 +10,4 @@ import. May import every package below it
 """
 
 __all__ = ["cli", "recorder", "recover", "replay", "report", "router", "scan", "session",
-           "summary", "swarm", "tlog", "verify"]
+           "summary", "swarm", "sweep", "tlog", "verify"]

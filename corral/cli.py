@@ -408,6 +408,9 @@ def _parser() -> argparse.ArgumentParser:
     from corral.cli_sessions import add_parsers as session_parsers
 
     session_parsers(sub)  # corral replay, recover, import-tlog, foxglove
+    from corral.cli_sweep import add_parsers as sweep_parsers
+
+    sweep_parsers(sub)  # corral sweep
 
     sub.add_parser("vehicle-sim", help="a SITL-style MAVLink multirotor simulator",
                    add_help=False)
