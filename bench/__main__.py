@@ -19,7 +19,9 @@ on two cores; ``--quick``: about a minute). Sections:
   (``bench/bench_sessions.py``);
 * safety -- the safety filter's CPU per follower-period at 4, 16 and 64 neighbours, beside
   the unfiltered follower period; the QP solvers it was chosen from; the batch form
-  (``bench/bench_safety.py``).
+  (``bench/bench_safety.py``);
+* sweep -- ``corral sweep`` on 1 and 2 workers, its overhead per point and its driver's
+  memory over 10,000 points (``bench/bench_sweep.py``).
 
 Each timing is a median over repeats, with min and max where repeated; each section's
 wall time is printed and kept in results.json.
@@ -321,6 +323,12 @@ def bench_safety(quick: bool) -> list[dict[str, Any]]:
     return run(quick)
 
 
+def bench_sweep(quick: bool) -> list[dict[str, Any]]:
+    from bench.bench_sweep import run
+
+    return run(quick)
+
+
 SECTIONS: dict[str, Callable[[bool], list[dict[str, Any]]]] = {
     "costs": bench_costs,
     "latency": bench_latency,
@@ -332,6 +340,7 @@ SECTIONS: dict[str, Callable[[bool], list[dict[str, Any]]]] = {
     "mavlink": bench_mavlink,
     "sessions": bench_sessions,
     "safety": bench_safety,
+    "sweep": bench_sweep,
 }
 
 #: the columns printed where a section's rows carry more (all of them go to results.json)

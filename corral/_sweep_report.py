@@ -1,14 +1,16 @@
 """``DIR/report.html`` of a sweep, with its PNGs beside it, from the rows of results.csv.
 
 * heat maps, for each pair of swept keys that take a few values each (2 to 30), of the
-  final containment error and of broadcasts per follower per s: the mean over every
+  final containment error, of broadcasts per follower per s and of the settle time of x
+  (the settle time's mean is over the points that settled): the mean over every
   point of that cell, one panel per combination of the other few-valued keys (when
   there are at most eight such combinations; else the mean is over them too);
 * broadcasts per follower per s against containment error for every point, with the
   Pareto front (no other point has both less error and fewer broadcasts) marked and
   listed;
-* the settle time of x against each swept key with scalar values ("never": did not
-  settle in the run), and its distribution.
+* against each swept key with scalar values, the settle time of x ("never": did not
+  settle in the run) and its largest hull distance over the last third (below 0.05:
+  the point "stays inside the hull"); the settle times' distribution.
 
 Points with status ``error`` are listed, never plotted. Drawing uses matplotlib's Agg
 canvas through :class:`~matplotlib.figure.Figure`, as :mod:`corral.report` does.
@@ -37,8 +39,9 @@ __all__ = ["pareto_front", "write_sweep_report"]
 _DPI = 100
 _FEW = 30  # at most this many distinct values: a heat-map axis
 _ERR, _BC, _SETTLE = "containment_error_final", "broadcasts_per_follower_per_s", "settle_time_x_s"
+_HULL = "hull_distance_x_last_third_max"
 _LABEL = {_ERR: "final containment error", _BC: "broadcasts / follower / s",
-          _SETTLE: "settle time of x (s)"}
+          _SETTLE: "settle time of x (s)", _HULL: "max hull distance of x, last third"}
 #: a point "stays inside the hull": its largest hull distance over the last third is below
 INSIDE = 0.05
 
@@ -154,32 +157,42 @@ def _pareto(rows: list[dict[str, Any]], color_key: str | None) -> tuple[Figure, 
     return fig, front
 
 
-def _settle(rows: list[dict[str, Any]], key: str) -> Figure:
+def _versus(rows: list[dict[str, Any]], key: str) -> Figure:
+    """Settle time of x (above) and its largest hull distance over the last third
+    (below, log scale, with the line of ``INSIDE``) against ``key``."""
     vals = _distinct(rows, key)
     numeric = _numeric(vals)
-    pos = {v: i for i, v in enumerate(vals)}
+    pos = {cell(v): i for i, v in enumerate(vals)}
+    x = np.array([_num(r.get(key)) if numeric else pos[cell(r.get(key))] for r in rows],
+                 dtype=float)
+    xs = np.array([_num(v) if numeric else pos[cell(v)] for v in vals], dtype=float)
+    fig, (ax, bx) = _figure(2, 1, w=6.5, h=3.0)
     t = np.array([_num(r.get(_SETTLE)) for r in rows])
-    top = float(np.nanmax(t)) * 1.1 if np.isfinite(t).any() else 1.0
-    x = np.array([_num(r.get(key)) if numeric else pos[r.get(key)] for r in rows], dtype=float)
-    fig, (ax,) = _figure(w=6.5, h=3.8)
     settled = np.isfinite(t)
+    top = float(np.nanmax(t)) * 1.1 if settled.any() else 1.0
     ax.scatter(x[settled], t[settled], s=14, alpha=0.6, label="settled")
     if (~settled).any():
         ax.scatter(x[~settled], np.full((~settled).sum(), top), marker="x", color="C3", s=24,
                    label="never settled (drawn at the top)")
         ax.axhline(top, color="C3", linewidth=0.6, linestyle=":")
+    h = np.array([_num(r.get(_HULL)) for r in rows])
+    floor = 1e-6
+    bx.scatter(x, np.maximum(h, floor), s=14, alpha=0.6, color="C2")
+    bx.axhline(INSIDE, color="C3", linewidth=0.8, linestyle="--", label=f"{INSIDE}")
+    bx.set_yscale("log")
     if len(vals) <= _FEW:
-        means = [np.nanmean(t[(x == (_num(v) if numeric else pos[v])) & settled])
-                 if ((x == (_num(v) if numeric else pos[v])) & settled).any() else np.nan
-                 for v in vals]
-        ax.plot([_num(v) if numeric else pos[v] for v in vals], means, color="0.3",
-                linewidth=1, label="mean of settled")
-    if not numeric:
-        ax.set_xticks(range(len(vals)), [cell(v) for v in vals])
-    ax.set_xlabel(key)
+        for axis, ys, ok in ((ax, t, settled), (bx, np.maximum(h, floor), np.isfinite(h))):
+            means = [float(np.mean(ys[(x == xv) & ok])) if ((x == xv) & ok).any() else np.nan
+                     for xv in xs]
+            axis.plot(xs, means, color="0.3", linewidth=1, label="mean")
+    for axis in (ax, bx):
+        if not numeric:
+            axis.set_xticks(range(len(vals)), [cell(v) for v in vals])
+        axis.grid(True, alpha=0.3)
+        axis.legend(fontsize="small")
     ax.set_ylabel(_LABEL[_SETTLE])
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="small")
+    bx.set_ylabel(_LABEL[_HULL])
+    bx.set_xlabel(key)
     return fig
 
 
@@ -201,7 +214,7 @@ def _save(fig: Figure, out: Path, name: str, figures: list[tuple[str, str]], tit
 
 def _facts(rows: list[dict[str, Any]], errors: int) -> list[tuple[str, str]]:
     t = np.array([_num(r.get(_SETTLE)) for r in rows])
-    inside = [_num(r.get("hull_distance_x_last_third_max")) for r in rows]
+    inside = [_num(r.get(_HULL)) for r in rows]
     facts = [("points", str(len(rows) + errors)), ("status ok", str(len(rows))),
              ("status error", str(errors))]
     if rows:
@@ -229,7 +242,7 @@ def write_sweep_report(out: Path, rows: Sequence[dict[str, Any]], columns: Seque
             others = [c for c in few if c not in (a, b)]
             combos = math.prod(len(_distinct(ok, c)) for c in others)
             facets = others if combos <= 8 else []
-            for metric, tag in ((_ERR, "error"), (_BC, "broadcasts")):
+            for metric, tag in ((_ERR, "error"), (_BC, "broadcasts"), (_SETTLE, "settle")):
                 name = f"heatmap-{tag}-{_slug(a)}-{_slug(b)}.png"
                 _save(_heatmap(ok, a, b, facets, metric), out, name, figures,
                       f"{_LABEL[metric]}: {a} × {b}")
@@ -238,8 +251,8 @@ def write_sweep_report(out: Path, rows: Sequence[dict[str, Any]], columns: Seque
         _save(fig, out, "pareto.png", figures, "Broadcasts against containment error")
         for c in scalar:
             if len(_distinct(ok, c)) >= 2:
-                _save(_settle(ok, c), out, f"settle-{_slug(c)}.png", figures,
-                      f"Settle time against {c}")
+                _save(_versus(ok, c), out, f"versus-{_slug(c)}.png", figures,
+                      f"Settle time and hull distance against {c}")
         _save(_histogram(ok), out, "settle-histogram.png", figures, "Settle times")
     page = _page(out, ok, bad, columns, figures, front)
     path = out / "report.html"

@@ -26,7 +26,6 @@ import logging
 import math
 import os
 import signal
-import sys
 import threading
 import time
 import tomllib
@@ -63,7 +62,9 @@ METRICS = (
 
 @dataclass
 class SweepResult:
-    """``rows`` (plan order) as written to ``csv``; ``columns`` the swept ones."""
+    """``rows`` (plan order) as written to results.csv; ``columns`` the swept ones;
+    ``startup_s`` and ``shutdown_s`` the time it took to have a Dask client with a
+    worker and to let it go, ``wall_s`` the whole call's."""
 
     out: Path
     total: int
@@ -71,6 +72,8 @@ class SweepResult:
     computed: int = 0
     failed: int = 0
     wall_s: float = 0.0
+    startup_s: float = 0.0
+    shutdown_s: float = 0.0
     columns: list[str] = field(default_factory=list)
     rows: list[dict[str, Any]] = field(default_factory=list)
     where: str = ""
@@ -286,12 +289,15 @@ def run_sweep(scenario: str | Path, out: str | Path, *, grid: Sequence[str] = ()
     n_todo = sum(len(v) for v in todo.values())
     try:
         if todo:
+            t_start = time.perf_counter()
             with _dask(workers, scheduler, say) as (client, where):
-                res.where = where
+                res.where, res.startup_s = where, time.perf_counter() - t_start
                 say(f"sweep: {len(points)} points, {res.skipped} already done, {n_todo} to "
                     f"compute on {where}")
                 _compute(client, raw, src, todo, runtime, keep_sessions, store, rows, res,
                          progress)
+                t_stop = time.perf_counter()
+            res.shutdown_s = time.perf_counter() - t_stop
         else:
             say(f"sweep: {len(points)} points, {res.skipped} already done, 0 to compute")
     finally:
@@ -302,6 +308,7 @@ def run_sweep(scenario: str | Path, out: str | Path, *, grid: Sequence[str] = ()
         from corral._sweep_report import write_sweep_report
 
         write_sweep_report(outdir, res.rows, res.columns)
+        res.wall_s = time.perf_counter() - t0
     return res
 
 
@@ -327,7 +334,6 @@ def _compute(client: Any, raw: dict[str, Any], src: str, todo: dict[str, list[Po
     for _ in range(2 * threads + 2):
         submit()
     bar = _Bar(sum(len(v) for v in todo.values()), progress)
-    done = failed = 0
     try:
         for fut in ac:
             pid, pts = pending.pop(fut.key)
@@ -340,12 +346,9 @@ def _compute(client: Any, raw: dict[str, Any], src: str, todo: dict[str, list[Po
             summary = json.loads(outcome.summary_json) if outcome.summary_json else None
             for p in pts:
                 rows[p.index] = _row(pid, p, outcome, summary)
-            done += len(pts)
-            if outcome.status != "ok":
-                failed += len(pts)
-            res.computed, res.failed = res.computed + len(pts), res.failed + (
-                len(pts) if outcome.status != "ok" else 0)
-            bar.update(done, failed)
+            res.computed += len(pts)
+            res.failed += len(pts) if outcome.status != "ok" else 0
+            bar.update(res.computed, res.failed)
             submit()
     finally:
         bar.close()
@@ -370,6 +373,3 @@ def _write_csv(path: Path, res: SweepResult) -> None:
             w.writerow([cell(row.get(h)) for h in header])
     os.replace(tmp, path)
 
-
-def progress_wanted(quiet: bool) -> bool:
-    return sys.stderr.isatty() and not quiet

@@ -249,3 +249,12 @@ def test_ctrl_c_then_resume_computes_only_the_missing_points(scheduler: str,
     for pid, mtime in finished.items():
         assert (tmp_path / "points" / pid / "point.json").stat().st_mtime_ns == mtime
     assert len(_table(tmp_path)) == 12
+
+
+def test_unreachable_scheduler_is_a_one_line_error(tmp_path: Path,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    code = main(["sweep", str(PAPER), "--grid", "trigger.sigma=1", "--out", str(tmp_path),
+                 "--scheduler", f"tcp://127.0.0.1:{free_port()}"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.startswith("error: --scheduler tcp://127.0.0.1:")
+    assert "cannot connect" in err and len(err.strip().splitlines()) == 1
