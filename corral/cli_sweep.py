@@ -22,10 +22,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                     samples=args.samples, seed=args.seed, sets=args.set or [],
                     duration=args.duration, workers=args.workers, scheduler=args.scheduler,
                     runtime=args.runtime, keep_sessions=args.keep_sessions,
-                    progress=sys.stderr.isatty() and not args.quiet, say=say)
-    say(f"{res.total} points: {res.skipped} already done, {res.computed} computed, "
-        f"{res.failed} failed, in {res.wall_s:.1f} s; wrote {res.out / 'results.csv'}, "
-        f"{res.out / 'report.html'}")
+                    progress=sys.stderr.isatty() and not args.quiet, dry_run=args.dry_run,
+                    say=say)
+    if not args.dry_run:
+        say(f"{res.total} points: {res.skipped} already done, {res.computed} computed, "
+            f"{res.failed} failed, in {res.wall_s:.1f} s; wrote {res.out / 'results.csv'}, "
+            f"{res.out / 'report.html'}")
     if res.failed:
         first = next(r for r in res.rows if r["status"] != "ok")
         print(f"{res.failed} point{'s' if res.failed > 1 else ''} failed, first {first['id']}: "
@@ -61,5 +63,7 @@ def add_parsers(sub: Any) -> None:
                         "swarm of agent processes (slower, the same numbers)")
     p.add_argument("--keep-sessions", action="store_true",
                    help="keep each point's session.mcap in points/<id>/")
+    p.add_argument("--dry-run", action="store_true",
+                   help="check every point's scenario, say how many are left; run nothing")
     p.add_argument("--quiet", action="store_true", help="print nothing but failures")
     p.set_defaults(func=cmd_sweep)

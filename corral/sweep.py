@@ -169,8 +169,10 @@ def _dask(workers: int | None, scheduler: str | None, say: Callable[[str], None]
         raise CorralError(f"--workers: expected at least 1, found {n}")
     with _workers_ignore_sigint():
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,  # type: ignore[no-untyped-call]
-                               host="127.0.0.1", dashboard_address=None,
-                               silence_logs=logging.ERROR)
+                               host="127.0.0.1", silence_logs=logging.ERROR,
+                               # its HTTP server (health, metrics; the dashboard if bokeh
+                               # is installed): any free port of loopback, not 8787
+                               dashboard_address="127.0.0.1:0")
     with cluster, Client(cluster) as client:  # type: ignore[no-untyped-call]
         yield client, f"a local cluster of {n} worker process{'es' if n > 1 else ''}"
 
@@ -248,10 +250,12 @@ def run_sweep(scenario: str | Path, out: str | Path, *, grid: Sequence[str] = ()
               sets: Sequence[str] = (), duration: float | None = None,
               workers: int | None = None, scheduler: str | None = None,
               runtime: str = "engine", keep_sessions: bool = False, report: bool = True,
-              progress: bool = False, say: Callable[[str], None] = print) -> SweepResult:
+              progress: bool = False, dry_run: bool = False,
+              say: Callable[[str], None] = print) -> SweepResult:
     """Run a sweep into ``out`` (see the module docstring); blocks until every point is
     done. Bad input raises CorralError before anything runs; KeyboardInterrupt leaves
-    the finished points and a ``results.csv`` of them."""
+    the finished points and a ``results.csv`` of them. ``dry_run``: plan and validate
+    every point, say how many there are to compute, write nothing."""
     t0 = time.perf_counter()
     if runtime not in RUNTIMES:
         raise CorralError(f"--runtime {runtime!r}: expected one of {', '.join(RUNTIMES)}")
@@ -262,7 +266,8 @@ def run_sweep(scenario: str | Path, out: str | Path, *, grid: Sequence[str] = ()
     points = list(plan(raw, base.resolved, axes_g, axes_r, samples, seed))
     outdir = Path(out)
     try:
-        outdir.mkdir(parents=True, exist_ok=True)
+        if not dry_run:
+            outdir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise CorralError(f"--out {outdir}: cannot create directory: {exc.strerror}") from None
     store = _Store(outdir)
@@ -276,7 +281,8 @@ def run_sweep(scenario: str | Path, out: str | Path, *, grid: Sequence[str] = ()
         except CorralError as exc:  # refused by the scenario: an error row, now
             pid = point_id(point_raw(raw, p))
             outcome = PointOutcome("error", 0.0, message=one_line(exc))
-            store.save(pid, p, outcome, runtime)
+            if not dry_run:
+                store.save(pid, p, outcome, runtime)
             rows[p.index] = _row(pid, p, outcome, None)
             res.failed += 1
             continue
@@ -287,6 +293,11 @@ def run_sweep(scenario: str | Path, out: str | Path, *, grid: Sequence[str] = ()
         else:
             todo.setdefault(pid, []).append(p)
     n_todo = sum(len(v) for v in todo.values())
+    if dry_run:
+        res.rows = [rows[i] for i in sorted(rows)]
+        say(f"sweep: {len(points)} points, {res.skipped} already done, {res.failed} refused, "
+            f"{n_todo} to compute (dry run: nothing computed)")
+        return res
     try:
         if todo:
             t_start = time.perf_counter()

@@ -4,9 +4,12 @@ used through ``--scheduler``. Short scenarios (0.5-1 s simulated) keep it quick.
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import io
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -22,7 +25,34 @@ from corral.sweep import run_sweep
 from tests.conftest import PAPER, ROOT
 
 DASK = str(Path(sys.executable).with_name("dask"))
-SIX = ["--grid", "trigger.sigma=0.02,0.05,0.1", "--grid", "coupling.law=fixed,variable"]
+#: the commands docs/sweeps.md and the README show, run here exactly as written (in a
+#: directory of their own holding scenarios/)
+DOC_LOCAL = ("corral sweep scenarios/paper.toml --grid trigger.sigma=0.02,0.05,0.1 "
+             "--grid coupling.law=fixed,variable --out out/sweep")
+DOC_SCHEDULER = "dask scheduler --host 127.0.0.1 --port 8786 --dashboard-address 127.0.0.1:0"
+DOC_WORKER = ("dask worker tcp://127.0.0.1:8786 --host 127.0.0.1 --nworkers 2 --nthreads 1 "
+              "--dashboard-address 127.0.0.1:0")
+DOC_REMOTE = ("corral sweep scenarios/paper.toml --grid trigger.sigma=0.02,0.05,0.1 "
+              "--grid coupling.law=fixed,variable --scheduler tcp://127.0.0.1:8786 "
+              "--out out/sweep-remote")
+TESTED = {DOC_LOCAL, DOC_SCHEDULER, DOC_WORKER, DOC_REMOTE}
+
+
+@pytest.fixture(scope="module")
+def docs_dir(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """A working directory for the documented commands, holding scenarios/; entered
+    for the module."""
+    d = tmp_path_factory.mktemp("docs")
+    (d / "scenarios").symlink_to(ROOT / "scenarios")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(d)
+        yield d
+
+
+def _run_doc(line: str) -> int:
+    argv = shlex.split(line)
+    assert argv[0] == "corral"
+    return main(argv[1:])
 
 
 def _table(out: Path) -> list[dict[str, str]]:
@@ -68,45 +98,41 @@ def _stop(proc: subprocess.Popen[bytes]) -> None:
 
 
 @pytest.fixture(scope="module")
-def scheduler(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    """A cluster started by hand, as the docs say: ``dask scheduler`` and a ``dask worker``
-    with two single-threaded worker processes, each its own process session."""
+def scheduler(docs_dir: Path) -> Iterator[str]:
+    """The cluster docs/sweeps.md starts by hand: ``dask scheduler`` and a ``dask worker``
+    with two single-threaded worker processes, each in its own process session."""
     from distributed import Client
 
-    logs = tmp_path_factory.mktemp("dask")
-    port = free_port()
-    address = f"tcp://127.0.0.1:{port}"
     procs: list[subprocess.Popen[bytes]] = []
     try:
-        for name, argv in (
-            ("scheduler", [DASK, "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                           "--no-dashboard"]),
-            ("worker", [DASK, "worker", address, "--host", "127.0.0.1", "--nworkers", "2",
-                        "--nthreads", "1", "--no-dashboard"]),
-        ):
-            with open(logs / f"{name}.log", "wb") as log:
-                procs.append(subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT,
-                                              stdin=subprocess.DEVNULL, start_new_session=True))
-        with Client(address, timeout="30s") as client:  # type: ignore[no-untyped-call]
+        for name, line in (("scheduler", DOC_SCHEDULER), ("worker", DOC_WORKER)):
+            argv = shlex.split(line)
+            with open(docs_dir / f"{name}.log", "wb") as log:
+                procs.append(subprocess.Popen([DASK, *argv[1:]], stdout=log,
+                                              stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                              start_new_session=True))
+        with Client("tcp://127.0.0.1:8786", timeout="30s") as client:  # type: ignore[no-untyped-call]
             client.wait_for_workers(2, timeout=60)
-        yield address
+        yield "tcp://127.0.0.1:8786"
     finally:
         for proc in reversed(procs):
             _stop(proc)
 
 
 @pytest.fixture(scope="module")
-def local_six(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, int]:
-    """The six points of the issue, 1 s each, on a LocalCluster of 2 worker processes."""
-    out = tmp_path_factory.mktemp("local") / "sweep"
-    code = main(["sweep", str(PAPER), *SIX, "--duration", "1", "--workers", "2",
-                 "--out", str(out)])
-    return out, code
+def local_six(docs_dir: Path) -> tuple[Path, int, str]:
+    """The six points of the docs' first command (15 s each) on the default cluster: a
+    LocalCluster with one worker process per core (two on this machine)."""
+    said = io.StringIO()
+    with contextlib.redirect_stdout(said):
+        code = _run_doc(DOC_LOCAL)
+    return docs_dir / "out" / "sweep", code, said.getvalue()
 
 
-def test_local_cluster_writes_a_row_per_point(local_six: tuple[Path, int]) -> None:
-    out, code = local_six
+def test_local_cluster_writes_a_row_per_point(local_six: tuple[Path, int, str]) -> None:
+    out, code, said = local_six
     assert code == 0
+    assert f"on a local cluster of {os.cpu_count()} worker processes" in said
     rows = _table(out)
     assert [(r["trigger.sigma"], r["coupling.law"]) for r in rows] == [
         (s, law) for s in ("0.02", "0.05", "0.1") for law in ("fixed", "variable")]
@@ -119,33 +145,32 @@ def test_local_cluster_writes_a_row_per_point(local_six: tuple[Path, int]) -> No
     assert (out / "report.html").exists() and (out / "pareto.png").exists()
 
 
-def test_rerun_computes_nothing(local_six: tuple[Path, int],
+def test_rerun_computes_nothing(local_six: tuple[Path, int, str],
                                 capsys: pytest.CaptureFixture[str]) -> None:
-    out, _ = local_six
+    out, _, _ = local_six
     before = _table(out)
     capsys.readouterr()
-    assert main(["sweep", str(PAPER), *SIX, "--duration", "1", "--out", str(out)]) == 0
+    assert _run_doc(DOC_LOCAL) == 0
     said = capsys.readouterr().out
     assert "6 points, 6 already done, 0 to compute" in said
     assert _table(out) == before
 
 
-def test_point_summary_is_corral_sims(local_six: tuple[Path, int], tmp_path: Path) -> None:
-    out, _ = local_six
+def test_point_summary_is_corral_sims(local_six: tuple[Path, int, str], tmp_path: Path) -> None:
+    out, _, _ = local_six
     row = _table(out)[3]  # sigma 0.05, variable: the paper's own
-    assert main(["sim", str(PAPER), "--duration", "1", "--set", "trigger.sigma=0.05",
+    assert main(["sim", "scenarios/paper.toml", "--set", "trigger.sigma=0.05",
                  "--set", "coupling.law=variable", "--out", str(tmp_path), "--quiet"]) == 0
     ours = (out / "points" / row["id"] / "summary.json").read_bytes()
     assert ours == (tmp_path / "summary.json").read_bytes()
 
 
-def test_remote_cluster_gives_the_same_table(local_six: tuple[Path, int], scheduler: str,
-                                             tmp_path: Path) -> None:
-    out, _ = local_six
-    code = main(["sweep", str(PAPER), *SIX, "--duration", "1", "--scheduler", scheduler,
-                 "--out", str(tmp_path)])
-    assert code == 0
-    assert _table(tmp_path) == _table(out)
+def test_remote_cluster_gives_the_same_table(local_six: tuple[Path, int, str], scheduler: str,
+                                             docs_dir: Path) -> None:
+    out, _, _ = local_six
+    assert scheduler in DOC_REMOTE
+    assert _run_doc(DOC_REMOTE) == 0
+    assert _table(docs_dir / "out" / "sweep-remote") == _table(out)
 
 
 def test_same_seed_same_table(scheduler: str, tmp_path: Path) -> None:
@@ -258,3 +283,50 @@ def test_unreachable_scheduler_is_a_one_line_error(tmp_path: Path,
     err = capsys.readouterr().err
     assert code == 2 and err.startswith("error: --scheduler tcp://127.0.0.1:")
     assert "cannot connect" in err and len(err.strip().splitlines()) == 1
+
+
+def _doc_commands() -> list[tuple[str, list[str]]]:
+    """Every ``corral sweep`` and ``dask`` command line in a code block of README.md and
+    docs/*.md, as (file, argv) with trailing comments dropped."""
+    found = []
+    for path in (ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))):
+        in_code = False
+        for line in path.read_text(encoding="utf-8").splitlines():
+            if line.startswith("```"):
+                in_code = not in_code
+                continue
+            ours = in_code and line.lstrip().startswith(("corral sweep", "dask "))
+            argv = shlex.split(line, comments=True) if ours else []
+            if argv[:2] == ["corral", "sweep"] or argv[:1] == ["dask"]:
+                found.append((path.name, argv))
+    return found
+
+
+def test_documented_commands_are_the_tested_ones_or_studies(docs_dir: Path) -> None:
+    """The docs show the commands the tests above run, exactly; and the studies of
+    docs/paper.md (minutes to an hour each, run for the docs, not here), each of which
+    is checked in full by --dry-run: every point's scenario valid, none refused."""
+    tested = [shlex.split(c) for c in TESTED]
+    studies = 0
+    for name, argv in _doc_commands():
+        if argv in tested:
+            continue
+        assert name == "paper.md", f"{name}: {shlex.join(argv)} is not run by a test"
+        assert main([*argv[1:], "--dry-run"]) == 0, shlex.join(argv)
+        studies += 1
+    assert studies >= 4
+    readme = [argv for name, argv in _doc_commands() if name == "README.md"]
+    assert shlex.split(DOC_LOCAL) in readme
+
+
+def test_documented_python_runs(local_six: tuple[Path, int, str],
+                                capsys: pytest.CaptureFixture[str]) -> None:
+    """docs/sweeps.md's "From Python": its three points are among the six already done."""
+    text = (ROOT / "docs" / "sweeps.md").read_text(encoding="utf-8")
+    block = text.split("## From Python", 1)[1].split("```python\n", 1)[1].split("```", 1)[0]
+    capsys.readouterr()
+    scope: dict[str, object] = {}
+    exec(block, scope)
+    assert "3 points, 3 already done, 0 to compute" in capsys.readouterr().out
+    rows = scope["res"].rows  # type: ignore[attr-defined]
+    assert [r["trigger.sigma"] for r in rows] == [0.02, 0.05, 0.1]
