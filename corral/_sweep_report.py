@@ -97,21 +97,26 @@ def _norm(values: np.ndarray) -> Normalize:
 def _heatmap(rows: list[dict[str, Any]], a: str, b: str, facets: list[str], metric: str) -> Figure:
     xs, ys = _distinct(rows, a), _distinct(rows, b)
     combos = list(itertools.product(*(_distinct(rows, f) for f in facets))) or [()]
-    grids = []
+    grids, filled = [], []
     for combo in combos:
         sel = [r for r in rows if all(r.get(f) == v for f, v in zip(facets, combo, strict=True))]
         g = np.full((len(ys), len(xs)), np.nan)
+        has = np.zeros((len(ys), len(xs)), dtype=bool)
         for i, y in enumerate(ys):
             for j, x in enumerate(xs):
                 vals = [_num(r.get(metric)) for r in sel if r.get(a) == x and r.get(b) == y]
+                has[i, j] = bool(vals)
                 vals = [v for v in vals if math.isfinite(v)]
                 g[i, j] = float(np.mean(vals)) if vals else np.nan
         grids.append(g)
+        filled.append(has)
     norm = _norm(np.concatenate([g.ravel() for g in grids]))
     cols = min(4, len(combos))
     fig, axes = _figure(math.ceil(len(combos) / cols), cols, w=max(3.6, 0.55 * len(xs) + 2))
     image = None
-    for ax, combo, g in zip(axes, combos, grids, strict=False):
+    missing = "never" if metric == _SETTLE else "n/a"
+    for ax, combo, g, has in zip(axes, combos, grids, filled, strict=False):
+        ax.set_facecolor("0.85")  # a cell without a value: points there, none settled
         image = ax.imshow(g, origin="lower", aspect="auto", cmap="viridis", norm=norm)
         ax.set_xticks(range(len(xs)), [cell(x) for x in xs], rotation=45 if len(xs) > 6 else 0)
         ax.set_yticks(range(len(ys)), [cell(y) for y in ys])
@@ -125,6 +130,8 @@ def _heatmap(rows: list[dict[str, Any]], a: str, b: str, facets: list[str], metr
                 if math.isfinite(g[i, j]):
                     ax.text(j, i, f"{g[i, j]:.3g}", ha="center", va="center", fontsize=7,
                             color="white" if norm(g[i, j]) < 0.5 else "black")
+                elif has[i, j]:
+                    ax.text(j, i, missing, ha="center", va="center", fontsize=7, color="0.3")
     for ax in axes[len(combos):]:
         ax.set_visible(False)
     if image is not None:

@@ -218,7 +218,7 @@ class _Bar:
     def update(self, done: int, failed: int) -> None:
         if self.prog is not None:
             rate = done / max(1e-9, time.perf_counter() - self.t0)
-            self.prog.update(self.task, completed=done, failed=failed, rate=rate)
+            self.prog.update(self.task, completed=done, failed=failed, rate=rate, refresh=True)
 
     def close(self) -> None:
         if self.prog is not None:

@@ -330,3 +330,33 @@ def test_documented_python_runs(local_six: tuple[Path, int, str],
     assert "3 points, 3 already done, 0 to compute" in capsys.readouterr().out
     rows = scope["res"].rows  # type: ignore[attr-defined]
     assert [r["trigger.sigma"] for r in rows] == [0.02, 0.05, 0.1]
+
+
+def test_progress_bar_on_a_terminal_as_points_arrive(scheduler: str, tmp_path: Path) -> None:
+    """On a terminal (a pseudo-terminal here) the bar is drawn as each point arrives:
+    1/4, 2/4, 3/4 are all seen, with the failed count and the rate."""
+    import pty
+
+    master, slave = pty.openpty()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "corral", "sweep", str(PAPER), "--grid",
+         "trigger.sigma=0.01,0.02,0.03,0.04", "--duration", "0.5", "--scheduler", scheduler,
+         "--out", str(tmp_path)], stdin=slave, stdout=slave, stderr=slave, cwd=ROOT,
+        env={**os.environ, "COLUMNS": "120", "TERM": "xterm"})
+    os.close(slave)
+    seen = b""
+    while True:
+        try:
+            chunk = os.read(master, 65536)
+        except OSError:  # EIO: the other side is closed
+            break
+        if not chunk:
+            break
+        seen += chunk
+    os.close(master)
+    assert proc.wait(timeout=60) == 0
+    text = seen.decode(errors="replace")
+    for k in (1, 2, 3):
+        assert f"{k}/4" in text
+    assert "0 failed" in text and "points/s" in text
+    assert "4 points: 0 already done, 4 computed, 0 failed" in text
