@@ -140,25 +140,43 @@ def _heatmap(rows: list[dict[str, Any]], a: str, b: str, facets: list[str], metr
 
 
 def _pareto(rows: list[dict[str, Any]], color_key: str | None) -> tuple[Figure, list[int]]:
+    """Errors beyond 100 times the smallest (a diverged run) are drawn at the right edge,
+    so they do not squash the rest; both axes go logarithmic over wide ranges."""
     pts = [(_num(r.get(_ERR)), _num(r.get(_BC))) for r in rows]
     ok = [i for i, (e, bc) in enumerate(pts) if math.isfinite(e) and math.isfinite(bc)]
     front = [ok[i] for i in pareto_front([pts[i] for i in ok])]
     fig, (ax,) = _figure(w=7.5, h=4.8)
+    errs = np.array([pts[i][0] for i in ok])
+    positive = errs[errs > 0]
+    cut = 100 * float(positive.min()) if len(positive) else math.inf
+    shown = {i: min(pts[i][0], 1.2 * cut) for i in ok}
     groups = _distinct([rows[i] for i in ok], color_key) if color_key else [None]
     for n, g in enumerate(groups):
         idx = [i for i in ok if color_key is None or rows[i].get(color_key) == g]
-        ax.scatter([pts[i][0] for i in idx], [pts[i][1] for i in idx], s=14, alpha=0.7,
+        inside = [i for i in idx if pts[i][0] <= cut]
+        beyond = [i for i in idx if pts[i][0] > cut]
+        ax.scatter([shown[i] for i in inside], [pts[i][1] for i in inside], s=14, alpha=0.7,
                    color=f"C{n % 10}", label=f"{color_key}={cell(g)}" if color_key else None)
-    ax.step([pts[i][0] for i in front], [pts[i][1] for i in front], where="post", color="red",
+        ax.scatter([shown[i] for i in beyond], [pts[i][1] for i in beyond], s=30, marker=">",
+                   color=f"C{n % 10}")
+    n_beyond = sum(1 for i in ok if pts[i][0] > cut)
+    if n_beyond:
+        ax.axvline(cut, color="0.5", linewidth=0.6, linestyle=":")
+        ax.text(cut, ax.get_ylim()[1], f" {n_beyond} beyond {cut:.3g} ▶", fontsize="small",
+                va="top", ha="left", color="0.3")
+    ax.step([shown[i] for i in front], [pts[i][1] for i in front], where="post", color="red",
             linewidth=1.2, label="Pareto front")
-    ax.scatter([pts[i][0] for i in front], [pts[i][1] for i in front], s=50,
+    ax.scatter([shown[i] for i in front], [pts[i][1] for i in front], s=50,
                facecolors="none", edgecolors="red")
-    errs = np.array([pts[i][0] for i in ok])
-    if len(errs) and errs.min() > 0 and errs.max() / errs.min() > 30:
+    xs = np.array([shown[i] for i in ok])
+    if len(xs) and xs.min() > 0 and xs.max() / xs.min() > 30:
         ax.set_xscale("log")
+    ys = np.array([pts[i][1] for i in ok])
+    if len(ys) and ys.min() > 0 and ys.max() / ys.min() > 30:
+        ax.set_yscale("log")
     ax.set_xlabel(_LABEL[_ERR])
     ax.set_ylabel(_LABEL[_BC])
-    ax.grid(True, alpha=0.3)
+    ax.grid(True, alpha=0.3, which="both")
     if color_key or front:
         ax.legend(fontsize="small")
     return fig, front
