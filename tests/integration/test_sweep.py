@@ -9,6 +9,7 @@ import csv
 import io
 import json
 import os
+import re
 import shlex
 import signal
 import subprocess
@@ -317,6 +318,10 @@ def test_documented_commands_are_the_tested_ones_or_studies(docs_dir: Path) -> N
     assert studies >= 4
     readme = [argv for name, argv in _doc_commands() if name == "README.md"]
     assert shlex.split(DOC_LOCAL) in readme
+    text = (ROOT / "docs" / "paper.md").read_text(encoding="utf-8")
+    figures = re.findall(r"\]\((img/sweep-[\w-]+\.png)\)", text)
+    assert len(figures) >= 4
+    assert all((ROOT / "docs" / f).is_file() for f in figures), figures
 
 
 def test_documented_python_runs(local_six: tuple[Path, int, str],
