@@ -152,8 +152,6 @@ def _dask(workers: int | None, scheduler: str | None, say: Callable[[str], None]
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
-        if workers is not None:
-            raise CorralError("--workers: the cluster at --scheduler has its own workers")
         try:
             client = Client(scheduler, timeout="10s")  # type: ignore[no-untyped-call]
         except (OSError, TimeoutError, ValueError) as exc:
@@ -165,8 +163,6 @@ def _dask(workers: int | None, scheduler: str | None, say: Callable[[str], None]
             yield client, f"the cluster at {scheduler}"
         return
     n = workers if workers is not None else (os.cpu_count() or 1)
-    if n < 1:
-        raise CorralError(f"--workers: expected at least 1, found {n}")
     with _workers_ignore_sigint():
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,  # type: ignore[no-untyped-call]
                                host="127.0.0.1", silence_logs=logging.ERROR,
@@ -259,6 +255,10 @@ def run_sweep(scenario: str | Path, out: str | Path, *, grid: Sequence[str] = ()
     t0 = time.perf_counter()
     if runtime not in RUNTIMES:
         raise CorralError(f"--runtime {runtime!r}: expected one of {', '.join(RUNTIMES)}")
+    if scheduler is not None and workers is not None:
+        raise CorralError("--workers: the cluster at --scheduler has its own workers")
+    if workers is not None and workers < 1:
+        raise CorralError(f"--workers: expected at least 1, found {workers}")
     raw, src = _base(scenario, sets, duration)
     base = scenario_from_dict(raw, src)  # the base scenario must itself be valid
     axes_g: list[Axis] = [parse_grid(g) for g in grid]

@@ -114,6 +114,7 @@ def test_point_id_is_the_resolved_scenarios_hash() -> None:
     (["--grid", "trigger.sigma=1", "--runtime", "fast"], "invalid choice"),
     (["--grid", "trigger.sigma=1", "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"],
      "the cluster at --scheduler has its own workers"),
+    (["--grid", "trigger.sigma=1", "--workers", "0"], "--workers: expected at least 1"),
 ])
 def test_bad_input_is_one_line_and_status_2(argv: list[str], message: str, tmp_path: Any,
                                             capsys: pytest.CaptureFixture[str]) -> None:
@@ -121,7 +122,9 @@ def test_bad_input_is_one_line_and_status_2(argv: list[str], message: str, tmp_p
     err = capsys.readouterr().err
     assert code == 2
     assert message in err and "Traceback" not in err
-    assert not (tmp_path / "d" / "points").exists()
+    assert not (tmp_path / "d").exists()
+    if "invalid choice" not in message:  # argparse's own errors come after its usage line
+        assert err.startswith("error: ") and err.count("\n") == 1
 
 
 def test_cells_are_exact_and_plain() -> None:
