@@ -20,7 +20,13 @@ from agent.coupling import edge_weights
 from agent.observer import control_input, coupling_term, discretise_observer, observer_step, predict
 from agent.scenario import Scenario
 from agent.synthesis import Gains
-from agent.topology import active_graph_name, distances, range_update, stamp_ns
+from agent.topology import (
+    active_graph_name,
+    distances,
+    range_graph_name,
+    range_update,
+    stamp_ns,
+)
 from agent.wire import Beacon, LeaderState, Telemetry
 
 __all__ = ["FollowerCore", "LeaderCore"]
@@ -146,7 +152,7 @@ class FollowerCore:
         x = np.asarray(x, dtype=np.float64)
         own_pos = x[None][:, self.pos]
         if sc.topology.switching == "range":
-            gname = f"{sc.topology.graph}@range"
+            gname = range_graph_name(sc)
             cands = self.in_edges[sc.topology.graph]
             states = [self._sender_state(s, k) for s in cands]
             known = np.array([st is not None for st in states])

@@ -37,7 +37,13 @@ from agent.observer import (
 )
 from agent.scenario import Edge, Scenario
 from agent.synthesis import Gains
-from agent.topology import active_graph_name, distances, range_update, stamp_ns
+from agent.topology import (
+    active_graph_name,
+    distances,
+    range_graph_name,
+    range_update,
+    stamp_ns,
+)
 from agent.wire import Beacon, LeaderState, Telemetry, TopologyEvent, encode, key
 from sim_plant.linear import step_batch, zoh_discretise
 
@@ -154,7 +160,7 @@ class Engine:
                 on = range_update(on, d, sc.topology.radius, sc.topology.hysteresis)
                 if k == 0:
                     self._check_range_start(es, on)
-                gname = f"{cand.name}@range"
+                gname = range_graph_name(sc)
                 sel = np.flatnonzero(on)
                 src, dst, d = es.src[sel], es.dst[sel], d[sel]
             else:

@@ -12,6 +12,7 @@ what a vehicle needs).
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -25,7 +26,8 @@ from agent.plant import PlantPort, open_plant, vehicle_of
 from agent.realtime import clock_realtime, follower_realtime, leader_realtime, operator_commands
 from agent.scenario import Scenario
 from agent.synthesis import synthesise_follower
-from agent.wire import Ack, ClockTick, Dims, Record, encode, key
+from agent.topology import graph_switches, stamp_ns
+from agent.wire import Ack, ClockTick, Dims, Record, TopologyEvent, encode, key
 
 __all__ = ["Publish", "RunStats", "run_clock", "run_follower", "run_leader"]
 
@@ -125,6 +127,50 @@ def run_leader(sc: Scenario, lid: str, bus: Bus, clock: str = "lockstep",
     return stats
 
 
+class _TopologyRecords:
+    """The graph schedule as ``TopologyEvent`` records, from the clock, which knows it:
+    the records the engine writes, so that a swarm's session has them too. Lockstep:
+    each one just before the clock releases its period (trigger(0) or update(k));
+    realtime: each at its period's start on the wall clock, from a thread started with
+    the start and stopped with the stop. A range topology is one graph by name."""
+
+    def __init__(self, sc: Scenario, bus: Bus, speed: float | None) -> None:
+        self.sc, self.bus = sc, bus
+        self.switches = dict(graph_switches(sc))
+        self.period_ns = round(sc.dt_s * 1e9 / (speed or 1.0))
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def _publish(self, k: int, epoch_ns: int) -> None:
+        ts = epoch_ns + stamp_ns(k, self.sc.dt_s)
+        self.bus.publish(key(self.sc.swarm, "topology"),
+                         encode(TopologyEvent(k, ts, self.switches[k])))
+
+    def _on_wall_clock(self, epoch_ns: int) -> None:
+        for k in sorted(self.switches):
+            wait_s = (epoch_ns + k * self.period_ns - time.time_ns()) / 1e9
+            if wait_s > 0 and self._stop.wait(wait_s):
+                return
+            self._publish(k, epoch_ns)
+
+    def before(self, msg: ClockTick) -> None:
+        """Called with every clock message, before it is sent."""
+        if msg.phase == "trigger" or (msg.phase == "update" and msg.tick > 0):
+            if msg.tick in self.switches:
+                self._publish(msg.tick, 0)
+        elif msg.phase == "start":
+            self._thread = threading.Thread(target=self._on_wall_clock, args=(msg.stamp_ns,),
+                                            name="clock-topology", daemon=True)
+            self._thread.start()
+        elif msg.phase == "stop":
+            self.close()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+
+
 def run_clock(sc: Scenario, bus: Bus, clock: str = "lockstep", expect: tuple[str, ...] = (),
               speed: float | None = None, on_tick: Callable[[ClockTick], None] | None = None,
               hello_timeout_s: float = 120.0) -> tuple[int, int, float]:
@@ -145,8 +191,10 @@ def run_clock(sc: Scenario, bus: Bus, clock: str = "lockstep", expect: tuple[str
         missing = sorted(everyone - set(inbox.acks))
         raise RuntimeFault(f"clock: no hello from {', '.join(missing)} in {hello_timeout_s:g} s")
     chan = key(swarm, "clock")
+    topology = _TopologyRecords(sc, bus, speed)
 
     def send(msg: ClockTick) -> None:
+        topology.before(msg)
         bus.publish(chan, encode(msg))
         if on_tick is not None:
             on_tick(msg)
@@ -155,8 +203,11 @@ def run_clock(sc: Scenario, bus: Bus, clock: str = "lockstep", expect: tuple[str
         with inbox.cond:
             return agents - inbox.gone
 
-    if clock == "realtime":
-        run_s = clock_realtime(sc, inbox, send, live, speed)
-    else:
-        run_s = clock_lockstep(sc, inbox, send, live, speed)
+    try:
+        if clock == "realtime":
+            run_s = clock_realtime(sc, inbox, send, live, speed)
+        else:
+            run_s = clock_lockstep(sc, inbox, send, live, speed)
+    finally:
+        topology.close()
     return sc.ticks, inbox.rejected, run_s

@@ -20,7 +20,14 @@ from numpy.typing import NDArray
 
 from agent.scenario import Scenario
 
-__all__ = ["active_graph_name", "distances", "range_update", "stamp_ns"]
+__all__ = [
+    "active_graph_name",
+    "distances",
+    "graph_switches",
+    "range_graph_name",
+    "range_update",
+    "stamp_ns",
+]
 
 
 def stamp_ns(tick: int, dt_s: float) -> int:
@@ -35,6 +42,25 @@ def active_graph_name(sc: Scenario, tick: int) -> str:
         return t.graph
     slot = math.floor(tick * sc.dt_s / t.dwell_s + 1e-9)
     return t.sequence[slot % len(t.sequence)]
+
+
+def range_graph_name(sc: Scenario) -> str:
+    """The name a range topology's graph goes by in records: ``<candidate>@range``."""
+    return f"{sc.topology.graph}@range"
+
+
+def graph_switches(sc: Scenario) -> list[tuple[int, str]]:
+    """``(tick, graph)`` for every period whose graph differs from the previous period's,
+    the first period included: what ``TopologyEvent`` records say. A range topology is
+    one graph by name (its edges change, its name does not)."""
+    if sc.topology.switching == "range":
+        return [(0, range_graph_name(sc))]
+    out: list[tuple[int, str]] = []
+    for k in range(sc.ticks):
+        g = active_graph_name(sc, k)
+        if not out or out[-1][1] != g:
+            out.append((k, g))
+    return out
 
 
 def distances(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -16,7 +16,7 @@ from tests.conftest import PAPER
 def _records(path: Path) -> dict[str, list[dict]]:
     out: dict[str, list[dict]] = {}
     for topic, kind, _t, rec in read_session(path).messages:
-        if kind in ("beacon", "telemetry", "leader"):
+        if kind in ("beacon", "telemetry", "leader", "topology"):
             obj = json.loads(json.dumps(rec.to_obj() if hasattr(rec, "to_obj") else
                                         {k: getattr(rec, k) for k in rec.__slots__}))
             out.setdefault(topic, []).append(obj)
@@ -53,4 +53,5 @@ def test_lockstep_swarm_equals_sim(tmp_path: Path, overrides: list[str]) -> None
     s1 = json.loads((tmp_path / "sim" / "summary.json").read_text())
     s2 = json.loads((tmp_path / "swarm" / "summary.json").read_text())
     assert s1["broadcasts"] == s2["broadcasts"]
+    assert s1["topology_switches"] == s2["topology_switches"] > 1  # G1, G2, ... from the clock
     assert s1["containment_error_final"] == pytest.approx(s2["containment_error_final"], abs=1e-9)
