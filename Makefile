@@ -7,9 +7,10 @@ DEMO_OUT ?= out/demo
 
 .PHONY: demo test check lint typecheck bench clean sysdeps
 
-# Debian packages the multi-host tests use (network namespaces, packet loss, certificates);
-# installed when missing and we may (CI runs as root); otherwise those tests skip.
-SYSDEPS := nftables iproute2 openssl
+# Debian packages the multi-host tests use (network namespaces, packet loss, certificates)
+# and the report's browser test (headless Chromium and its WebDriver); installed when
+# missing and we may (CI runs as root); otherwise those tests skip.
+SYSDEPS := nftables iproute2 openssl chromium chromium-driver
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -22,7 +23,7 @@ demo: $(STAMP)
 	@echo "report: $(DEMO_OUT)/report.html"
 
 sysdeps:
-	@missing=""; for c in nft ip openssl; do command -v $$c >/dev/null || missing=1; done; \
+	@missing=""; for c in nft ip openssl chromium chromedriver; do command -v $$c >/dev/null || missing=1; done; \
 	if [ -n "$$missing" ] && [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
 		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(SYSDEPS); fi
 

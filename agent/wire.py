@@ -360,7 +360,7 @@ class Presence:
 
 #: a vehicle follower's lifecycle states (agent.vehicle.Lifecycle), in order of a normal flight
 LIFECYCLE_STATES: Final = tuple(s.value for s in _Lifecycle)
-VEHICLE_EVENTS: Final = ("fence", "failsafe", "command", "warning", "statustext")
+VEHICLE_EVENTS: Final = ("fence", "failsafe", "command", "warning", "statustext", "exit")
 COMMAND_ACTIONS: Final = ("land", "hold", "kill")
 
 
@@ -454,7 +454,8 @@ class Lifecycle:
 class VehicleEvent:
     """Something a vehicle follower's bridge did or saw (``event/<id>``): it stopped at
     the geofence, a failsafe fired, an operator command arrived, a warning, or a
-    STATUSTEXT from the autopilot."""
+    STATUSTEXT from the autopilot; or (``exit``, from ``corral swarm``) an agent's
+    process left the run, and why."""
 
     kind: ClassVar[str] = "event"
     agent_id: str

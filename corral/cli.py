@@ -143,7 +143,14 @@ def cmd_sim(args: argparse.Namespace) -> int:
               f"{summary['broadcasts_per_follower_per_s']:.3g} broadcasts/follower/s")
         print(f"wrote {session}, {out / 'summary.json'}"
               + (f", {out / 'report.html'}" if args.report else ""))
+        print(_verdict_text(summary))
     return 0
+
+
+def _verdict_text(summary: dict[str, object]) -> str:
+    v = summary.get("verdict")
+    line = v.get("line") if isinstance(v, dict) else None
+    return f"verdict: {line}" if isinstance(line, str) else "verdict: none (no summary)"
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -296,18 +303,27 @@ def cmd_swarm(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     res = run_swarm(sc, args.scenario, _overrides(args), out, clock, args.speed, plants,
                     foxglove_port=args.foxglove,
-                    progress=sys.stderr.isatty() and not args.quiet)
-    summary = write_summary(res.session, out / "summary.json")
+                    progress=sys.stderr.isatty() and not args.quiet,
+                    on_agent_exit=args.on_agent_exit)
+    # what the launcher saw that the session could not hold (a failure after the stop)
+    late = [{"agent": d.name, "t_s": None, "last_tick": None, "reason": f"at the end: {d.reason}"}
+            for d in res.failed]
+    summary = write_summary(res.session, out / "summary.json", extra_left=late)
     if args.report:
         from corral.report import write_report
 
-        write_report(res.session, out)
+        write_report(res.session, out, extra_left=late)
     if not args.quiet:
         print(f"{sc.name}: {res.ticks} periods over {len(sc.followers) + len(sc.leaders)} "
               f"agent processes in {res.wall_s:.2f} s; containment error "
               f"{_err_text(summary)}; {res.broadcasts} broadcasts")
-        print(f"wrote {res.session}, {out / 'summary.json'}, logs in {out / 'logs'}")
-    return 0
+        print(f"wrote {res.session}, {out / 'summary.json'}"
+              + (f", {out / 'report.html'}" if args.report else "") + f", logs in {out / 'logs'}")
+        print(_verdict_text(summary))
+    for d in res.failed:
+        print(f"error: {d.name} failed: {d.reason} (log: {out / 'logs' / (d.name + '.log')})",
+              file=sys.stderr)
+    return 1 if res.failed else 0
 
 
 def cmd_vehicle_sim(argv: list[str]) -> int:
@@ -317,6 +333,8 @@ def cmd_vehicle_sim(argv: list[str]) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
+    from corral.swarm import ON_AGENT_EXIT
+
     ap = argparse.ArgumentParser(prog="corral", description="Distributed containment control "
                                  "of a swarm (event-triggered observers, variable coupling, "
                                  "switching topology).")
@@ -388,6 +406,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
                    help="serve the swarm live to the Foxglove app on ws://127.0.0.1:PORT "
                         "(default 8765; 0: any free port)")
+    p.add_argument("--on-agent-exit", choices=ON_AGENT_EXIT, default="continue",
+                   help="an agent that exits during the run: the others go on without it "
+                        "(continue, the default; exit status 1 at the end if it failed), "
+                        "or every agent is stopped (stop)")
     p.add_argument("--quiet", action="store_true", help="print nothing on success")
     p.set_defaults(func=cmd_swarm)
 

@@ -1,9 +1,16 @@
-"""An HTML report of one session: PNG figures beside a ``report.html`` with the summary.
+"""An HTML report of one session: the verdict first, then the figures, then the parameters.
 
-Figures follow the paper: state trajectories per component with the leaders (Figs
-3-4), observer errors ``eta - x`` (Figs 5-6), the event raster (Fig 7), plus the hull
-distance on a log scale, the graph schedule and the plane trajectory with the leaders'
-hull at the start and the end. Drawing uses matplotlib's Agg canvas through
+The first screen says whether the run worked (:mod:`corral.verdict`): a green or red
+banner whose heading is the verdict, the reasons when red, and the figures that decide
+it -- each follower's final hull distance and the worst over the last third, settle
+times, broadcasts per follower per second against periodic broadcasting, the minimum
+pairwise distance, the agents that left and when. Then the figures, the paper's among
+them: state trajectories per component with the leaders (Figs 3-4), observer errors
+``eta - x`` (Figs 5-6), the event instants per follower (Fig 7), the coupling weights
+over time; plus the hull distance on a log scale, the graph schedule, the plane
+trajectories with the leaders' hull at the start and the end, and an animated GIF of the
+plane (followers, leaders and their hull over time). Last, the scenario's parameters
+as tables. Drawing uses matplotlib's Agg canvas through
 :class:`~matplotlib.figure.Figure` directly, so no pyplot global state is touched.
 """
 
@@ -12,7 +19,7 @@ from __future__ import annotations
 import html
 import json
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +30,8 @@ from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
 from agent.errors import SessionError
-from corral.session import read_session
+from agent.wire import Telemetry
+from corral.session import Session, read_session
 from corral.summary import Series, load_series, summarize_session, summary_json
 
 __all__ = ["write_report"]
@@ -171,9 +179,95 @@ def _plane(series: Series) -> Figure:
     return fig
 
 
-def _save(fig: Figure, out_dir: Path, name: str) -> str:
-    fig.savefig(out_dir / name, dpi=_DPI)
-    return name
+def _weights(session: Session, series: Series) -> Figure:
+    """One subplot per follower: the coupling weight of each of its in-edges over time
+    (a_ij from followers, b_ki from leaders), as its telemetry recorded them."""
+    t0, fids = series.t0_ns, list(series.followers)
+    per: dict[str, dict[str, list[tuple[int, float, float]]]] = {f: {} for f in fids}
+    step: dict[str, set[int]] = {f: set() for f in fids}  # the ticks each follower recorded
+    for msg in session.messages:
+        rec = msg.record
+        if isinstance(rec, Telemetry) and rec.agent_id in per:
+            step[rec.agent_id].add(rec.tick)
+            for sender, w in rec.weights:
+                per[rec.agent_id].setdefault(sender, []).append(
+                    (rec.tick, (rec.stamp_ns - t0) / 1e9, w))
+    fig, axes = _figure(len(fids), height=1.7)
+    senders = sorted({s for f in fids for s in per[f]},
+                     key=lambda s: (s not in series.leaders, s))
+    colour = {s: (f"C{i % 10}" if s in fids else str(0.1 + 0.45 * i / max(1, len(senders))))
+              for i, s in enumerate(senders)}
+    for ax, f in zip(axes, fids, strict=True):
+        ticks = sorted(step[f])
+        rank = {k: i for i, k in enumerate(ticks)}  # consecutive records of f: no gap
+        for sender, points in sorted(per[f].items()):
+            points.sort()
+            ts: list[float] = []
+            ws: list[float] = []
+            for j, (k, t_s, w) in enumerate(points):
+                if j and rank[k] != rank[points[j - 1][0]] + 1:  # the edge was off between
+                    ts.append(np.nan)
+                    ws.append(np.nan)
+                ts.append(t_s)
+                ws.append(w)
+            style = "--" if sender in series.leaders else "-"
+            ax.plot(ts, ws, style, linewidth=1.1, color=colour[sender], label=f"{sender}→{f}")
+        ax.set_ylabel(f"into {f}")
+        ax.grid(True, alpha=0.3)
+        if per[f]:
+            ax.legend(loc="upper right", ncol=4, fontsize="x-small")
+    axes[0].set_title("Coupling weights over time (dashed: from leaders; a gap: edge off)")
+    axes[-1].set_xlabel("t (s)")
+    return fig
+
+
+def _animation(series: Series, path: Path, frames: int = 60, fps: int = 10) -> None:
+    """An animated GIF of the plane: followers (with trails), leaders and their hull.
+    Each frame is drawn once on the Agg canvas and handed to Pillow (matplotlib's own
+    writer draws each frame twice)."""
+    from PIL import Image
+
+    px, pv = series.positions("x")[:, :, :2], series.positions("v")[:, :, :2]
+    t_count = len(series.t)
+    idx = np.unique(np.linspace(0, t_count - 1, min(frames, t_count)).round().astype(int))
+    trail_idx = np.unique(np.linspace(0, t_count - 1, min(400, t_count)).round().astype(int))
+    fig = Figure(figsize=(5.0, 5.0), dpi=80)  # no layout engine: it would run every frame
+    canvas = FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    both = np.concatenate([px.reshape(-1, 2), pv.reshape(-1, 2)])
+    both = both[np.isfinite(both).all(axis=1)]
+    lo, hi = both.min(axis=0), both.max(axis=0)
+    pad = 0.05 * float(max(hi - lo)) + 1e-9
+    ax.set_xlim(lo[0] - pad, hi[0] + pad)
+    ax.set_ylim(lo[1] - pad, hi[1] + pad)
+    ax.set_aspect("equal", adjustable="box")
+    ax.grid(True, alpha=0.3)
+    ax.set_xlabel(f"x[{series.position[0]}]")
+    ax.set_ylabel(f"x[{series.position[1]}]")
+    hull_line, = ax.plot([], [], "-", color="k", linewidth=1.5, label="leaders' hull")
+    leaders, = ax.plot([], [], "^", color="0.2", markersize=7, label="leaders")
+    trails = [ax.plot([], [], "-", color=f"C{i % 10}", linewidth=1.0, alpha=0.6)[0]
+              for i in range(px.shape[1])]
+    dots = [ax.plot([], [], "o", color=f"C{i % 10}", markersize=6, label=f)[0]
+            for i, f in enumerate(series.followers)]
+    title = ax.set_title("")
+    ax.legend(loc="upper right", fontsize="x-small")
+    images = []
+    for k in idx:
+        hull = _convex_hull_2d(pv[k])
+        closed = np.vstack([hull, hull[:1]])
+        hull_line.set_data(closed[:, 0], closed[:, 1])
+        leaders.set_data(pv[k, :, 0], pv[k, :, 1])
+        upto = np.append(trail_idx[trail_idx < k], k)
+        for i in range(px.shape[1]):
+            trails[i].set_data(px[upto, i, 0], px[upto, i, 1])
+            dots[i].set_data(px[k : k + 1, i, 0], px[k : k + 1, i, 1])
+        title.set_text(f"t = {series.t[k]:.1f} s")
+        canvas.draw()  # type: ignore[no-untyped-call]
+        rgba = np.asarray(canvas.buffer_rgba())  # type: ignore[no-untyped-call]
+        images.append(Image.fromarray(rgba[:, :, :3]).quantize(colors=64))
+    images[0].save(path, save_all=True, append_images=images[1:], duration=1000 // fps,
+                   loop=0, optimize=True)
 
 
 def _rows(obj: Any, prefix: str = "") -> list[tuple[str, str]]:
@@ -191,61 +285,206 @@ def _rows(obj: Any, prefix: str = "") -> list[tuple[str, str]]:
     return [(prefix, str(obj))]
 
 
+def _save(fig: Figure, out_dir: Path, name: str) -> str:
+    fig.savefig(out_dir / name, dpi=_DPI)
+    return name
+
+
+def _num(value: Any, digits: int = 3) -> str:
+    if value is None:
+        return "–"
+    if isinstance(value, float):
+        return f"{value:.{digits}g}"
+    return html.escape(str(value))
+
+
+def _verdict_html(summary: dict[str, Any]) -> str:
+    """The first screen: the verdict as the first heading, the reasons, the key figures."""
+    v = summary.get("verdict") or {}
+    ok = bool(v.get("ok"))
+    # the first reason is the heading's; the others below it
+    reasons = "".join(f"<li>{html.escape(r)}</li>" for r in (v.get("reasons") or [])[1:])
+    left = {d["agent"]: d for d in summary.get("left") or []}
+    rows = []
+    settle = summary.get("settle_time_s") or {}
+    for f in summary.get("followers") or []:
+        hx, he = summary["hull_distance_x"][f], summary["hull_distance_eta"][f]
+        gone = left.get(f)
+        note = ""
+        if gone is not None:
+            when = f" at {gone['t_s']:.1f} s" if isinstance(gone.get("t_s"), int | float) else ""
+            note = f"left{when}: {html.escape(gone['reason'])}"
+        bad = (hx["max_last_third"] or 0.0) > (v.get("tolerance") or 0.0) or gone is not None
+        rows.append(
+            f'<tr class="{"bad" if bad else "good"}"><td>{html.escape(f)}</td>'
+            f"<td>{_num(hx['final'])}</td><td>{_num(hx['max_last_third'])}</td>"
+            f"<td>{_num(he['final'])}</td><td>{summary['broadcasts'].get(f, 0)}</td>"
+            f"<td>{note}</td></tr>")
+    bps = summary.get("broadcasts_per_follower_per_s")
+    dt = summary.get("dt_s") or 0.0
+    periodic = 1.0 / dt if dt else None
+    frac = summary.get("broadcast_fraction")
+    others = [a for a in left if a not in (summary.get("followers") or [])]
+    facts = [
+        ("settle time of the states (hull distance under 2% of its start)",
+         f"{_num(settle.get('x'))} s" if settle.get("x") is not None else "never (within the run)"),
+        ("settle time of the observers",
+         f"{_num(settle.get('eta'))} s" if settle.get("eta") is not None else "never (within the run)"),
+        ("broadcasts per follower per second",
+         f"{_num(bps)} against {_num(periodic)} periodic"
+         + (f" ({100 * frac:.0f}%)" if isinstance(frac, float) else "")),
+        ("minimum distance between two followers", _num(summary.get("min_pairwise_distance"))),
+        ("final containment error ‖x − (W⊗I)v‖", _num(summary.get("containment_error_final"))),
+        ("graphs used", html.escape(", ".join(summary.get("graphs_used") or [])) +
+         f" ({summary.get('topology_switches', 0)} topology events)"),
+        ("agents that left the run",
+         ", ".join(f"{html.escape(a)}" + (f" at {d['t_s']:.1f} s" if isinstance(d.get("t_s"), int | float) else "")
+                   for a, d in left.items()) or "none"),
+    ]
+    if others:
+        facts.append(("(not followers)", html.escape(", ".join(others))))
+    fact_rows = "\n".join(f"<tr><td>{html.escape(k)}</td><td>{val}</td></tr>" for k, val in facts)
+    return f"""<section class="verdict {"ok" if ok else "fail"}" id="verdict">
+<h1>{"✔" if ok else "✘"} {html.escape(v.get("line") or "No verdict")}</h1>
+{f"<ul>{reasons}</ul>" if reasons else ""}
+<table class="followers">
+<tr><th>follower</th><th>hull distance at the end</th><th>worst over the last third</th>
+<th>observer's hull distance at the end</th><th>broadcasts</th><th></th></tr>
+{chr(10).join(rows)}
+</table>
+<table class="facts">
+{fact_rows}
+</table>
+</section>"""
+
+
+def _cell(value: Any) -> str:
+    """A parameter value for people: matrices as rows, lists inline, numbers short."""
+    if isinstance(value, list) and value and all(isinstance(r, list) for r in value):
+        body = "".join("<tr>" + "".join(f"<td>{_num(c, 6)}</td>" for c in row) + "</tr>"
+                       for row in value)
+        return f'<table class="matrix">{body}</table>'
+    if isinstance(value, list):
+        if all(isinstance(v, str) for v in value):
+            return html.escape(", ".join(value))
+        return "[" + ", ".join(_num(v, 6) for v in value) + "]"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return _num(value, 6)
+    return "–" if value is None else html.escape(str(value))
+
+
+def _params_html(params: dict[str, Any]) -> str:
+    """The scenario as tables: top-level values first, then one table per section
+    (a follower, a leader, a graph: one row each)."""
+    top = [(k, v) for k, v in params.items() if not isinstance(v, dict)]
+    parts = ["<table class=\"params\">" + "".join(
+        f"<tr><td>{html.escape(k)}</td><td>{_cell(v)}</td></tr>" for k, v in top) + "</table>"]
+    for section, body in params.items():
+        if not isinstance(body, dict):
+            continue
+        nested = {k: v for k, v in body.items() if isinstance(v, dict)}
+        flat = [(k, v) for k, v in body.items() if not isinstance(v, dict)]
+        rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{_cell(v)}</td></tr>" for k, v in flat)
+        if nested and all(not isinstance(x, dict) for sub in nested.values() for x in sub.values()):
+            keys = list(dict.fromkeys(k for sub in nested.values() for k in sub))
+            head = "<tr><th></th>" + "".join(f"<th>{html.escape(k)}</th>" for k in keys) + "</tr>"
+            rows += "<tr><td colspan=\"2\"><table class=\"params\">" + head + "".join(
+                f"<tr><td>{html.escape(name)}</td>"
+                + "".join(f"<td>{_cell(sub.get(k))}</td>" for k in keys) + "</tr>"
+                for name, sub in nested.items()) + "</table></td></tr>"
+        else:
+            for name, sub in nested.items():
+                rows += (f"<tr><td>{html.escape(name)}</td><td>"
+                         f"{_params_html(sub) if isinstance(sub, dict) else _cell(sub)}</td></tr>")
+        parts.append(f"<h3>{html.escape(section)}</h3><table class=\"params\">{rows}</table>")
+    return "\n".join(parts)
+
+
 _CSS = """
-body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1000px; color: #222; }
-table { border-collapse: collapse; font-size: 0.9em; }
-td { border-bottom: 1px solid #ddd; padding: 2px 12px 2px 0; vertical-align: top; }
-td:first-child { font-family: monospace; }
-img { max-width: 100%; display: block; margin: 1em 0 2em; }
-pre { background: #f6f6f6; padding: 1em; overflow-x: auto; font-size: 0.85em; }
+body { font-family: system-ui, sans-serif; margin: 1.5em auto; max-width: 1000px; color: #222; }
+table { border-collapse: collapse; font-size: 0.9em; margin: 0.5em 0; }
+td, th { border-bottom: 1px solid #ddd; padding: 2px 12px 2px 0; vertical-align: top; text-align: left; }
+th { font-weight: 600; }
+.verdict { border-left: 10px solid; padding: 0.5em 1em; margin-bottom: 2em; }
+.verdict.ok { border-color: #1e8e3e; background: #e6f4ea; }
+.verdict.fail { border-color: #c5221f; background: #fce8e6; }
+.verdict h1 { font-size: 1.4em; margin: 0.3em 0; }
+tr.bad td:first-child { color: #c5221f; font-weight: 600; }
+tr.good td:first-child { color: #1e8e3e; font-weight: 600; }
+table.matrix td { border: none; padding: 0 8px 0 0; font-family: monospace; }
+table.params td:first-child { font-family: monospace; }
+img { max-width: 100%; display: block; margin: 0.5em 0 2em; }
+figcaption { color: #555; font-size: 0.9em; }
 """
 
 
-def write_report(session_path: str | os.PathLike[str], out_dir: str | os.PathLike[str]) -> Path:
-    """Write PNGs and ``report.html`` for one session into ``out_dir`` (created if
-    missing); returns the path of ``report.html``."""
+def write_report(session_path: str | os.PathLike[str], out_dir: str | os.PathLike[str],
+                 extra_left: Sequence[dict[str, Any]] = ()) -> Path:
+    """Write PNGs, the plane's animation and ``report.html`` for one session into
+    ``out_dir`` (created if missing); returns the path of ``report.html``. ``extra_left``:
+    see :func:`corral.summary.summarize_session`."""
     session = read_session(session_path)
     series = load_series(session)
-    summary = json.loads(summary_json(summarize_session(session, series)))
+    summary = json.loads(summary_json(summarize_session(session, series, extra_left)))
     out = Path(out_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise SessionError(f"{out}: cannot create report directory: {exc}") from None
-    figures: list[tuple[str, str, Callable[[Series], Figure]]] = [
-        ("states.png", "State trajectories", _states),
-        ("observer_errors.png", "Observer errors", _observer_errors),
-        ("events.png", "Event raster", _events),
-        ("hull_distance.png", "Hull distance", _hull),
-        ("graphs.png", "Graph schedule", _graphs),
+    figures: list[tuple[str, str, str, Callable[[], Figure]]] = [
+        ("states.png", "State trajectories", "the paper's Figures 3–4",
+         lambda: _states(series)),
+        ("observer_errors.png", "Observer errors", "the paper's Figures 5–6",
+         lambda: _observer_errors(series)),
+        ("events.png", "Event instants per follower", "the paper's Figure 7",
+         lambda: _events(series)),
+        ("weights.png", "Coupling weights over time", "the variable coupling law, eq. 10",
+         lambda: _weights(session, series)),
+        ("hull_distance.png", "Hull distance", "what the verdict is decided on",
+         lambda: _hull(series)),
+        ("graphs.png", "Graph schedule", "", lambda: _graphs(series)),
     ]
     if len(series.position) >= 2:
-        figures.append(("plane.png", "Plane trajectories", _plane))
+        figures.append(("plane.png", "Plane trajectories", "", lambda: _plane(series)))
     sections: list[str] = []
     if len(series.t):
-        for name, title, draw in figures:
-            _save(draw(series), out, name)
-            sections.append(f'<h2>{html.escape(title)}</h2>\n<img src="{name}" alt="{html.escape(title)}">')
+        for name, title, caption, draw in figures:
+            _save(draw(), out, name)
+            cap = f"<figcaption>{html.escape(caption)}</figcaption>" if caption else ""
+            sections.append(f'<h2>{html.escape(title)}</h2>\n<figure><img src="{name}" '
+                            f'alt="{html.escape(title)}">{cap}</figure>')
+        if len(series.position) >= 2:
+            _animation(series, out / "plane.gif")
+            sections.append('<h2>The plane over time</h2>\n<figure><img src="plane.gif" '
+                            'alt="Animation of the plane: followers, leaders and their hull">'
+                            "<figcaption>followers (dots, with their trails), leaders "
+                            "(triangles) and the leaders' convex hull</figcaption></figure>")
     else:
         sections.append("<p><strong>No complete tick was recorded: nothing to plot.</strong></p>")
+    first = _verdict_html(summary)
     params = summary.pop("parameters", {})
+    summary.pop("verdict", None)
     table = "\n".join(
         f"<tr><td>{html.escape(k)}</td><td>{html.escape(v)}</td></tr>" for k, v in _rows(summary)
     )
-    title = f"Corral run: {summary.get('scenario') or session.meta.swarm}"
+    name = summary.get("scenario") or session.meta.swarm
     page = f"""<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>
+<html lang="en"><head><meta charset="utf-8"><title>{html.escape(f"Corral run: {name}")}</title>
 <style>{_CSS}</style></head><body>
-<h1>{html.escape(title)}</h1>
-<p>Session <code>{html.escape(str(session.path))}</code>, clock {html.escape(session.meta.clock)},
-{len(series.t)} ticks of {session.meta.dt_s:g} s{", <strong>truncated</strong>" if session.truncated else ""}.</p>
-<h2>Summary</h2>
+{first}
+<p>Scenario <strong>{html.escape(str(name))}</strong>; session <code>{html.escape(str(session.path))}</code>,
+clock {html.escape(session.meta.clock)}, {len(series.t)} periods of {session.meta.dt_s:g} s{", <strong>truncated</strong>" if session.truncated else ""}.</p>
+{chr(10).join(sections)}
+<h2>Parameters</h2>
+{_params_html(params)}
+<h2>Every summary field</h2>
+<details><summary>summary.json, flattened</summary>
 <table>
 {table}
 </table>
-{chr(10).join(sections)}
-<h2>Parameters</h2>
-<pre>{html.escape(json.dumps(params, indent=2))}</pre>
+</details>
 </body></html>
 """
     path = out / "report.html"

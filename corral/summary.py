@@ -4,7 +4,10 @@ The same code summarises every kind of run (in-process sim, lockstep, realtime):
 reads the MCAP file, aligns telemetry and leader states by ``tick``, and computes the
 containment metrics of :mod:`agent.metrics`. A tick counts when every follower's
 telemetry and every leader's state for it were recorded; others are counted as
-incomplete and left out. Times are seconds from the first complete tick.
+incomplete and left out -- except that a follower which left the run for good (its
+liveliness went, or ``corral swarm`` recorded its exit, and others went on) is not
+waited for after its last telemetry: its rows are NaN from there, and the metrics are
+those of the followers still flying. Times are seconds from the first complete tick.
 
 JSON output never holds NaN: what cannot be computed is ``null``.
 """
@@ -14,6 +17,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -23,10 +27,19 @@ from numpy.typing import NDArray
 
 from agent import metrics
 from agent.errors import SessionError
-from agent.wire import Beacon, LeaderState, Telemetry, TopologyEvent
+from agent.wire import (
+    Beacon,
+    ClockTick,
+    LeaderState,
+    Presence,
+    Telemetry,
+    TopologyEvent,
+    VehicleEvent,
+)
 from corral.session import Session, SessionMeta, read_session
 
 __all__ = [
+    "Departure",
     "Series",
     "load_series",
     "summarize",
@@ -38,6 +51,18 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 
 
+@dataclass(frozen=True)
+class Departure:
+    """An agent that left the run before its end: ``t_s`` when (s, the run's time),
+    ``last_tick`` its last recorded period, ``reason`` why (``corral swarm``'s exit
+    record, or that its liveliness went)."""
+
+    agent: str
+    t_s: float
+    last_tick: int
+    reason: str
+
+
 @dataclass(frozen=True, eq=False)
 class Series:
     """The time series of a session, one row per complete tick.
@@ -46,7 +71,8 @@ class Series:
     per follower; ``v`` (T, q, nv) per leader; ``graphs`` (T,) the graph the first
     follower used; ``w`` (T, p, q) the containment target from that tick's recorded
     weights (NaN where the weights leave a follower unreached); ``events`` the beacon
-    times (s) per follower; ``topology`` the (time s, graph) switches.
+    times (s) per follower; ``topology`` the (time s, graph) switches; ``left`` the
+    agents that left before the end.
     """
 
     meta: SessionMeta
@@ -63,6 +89,7 @@ class Series:
     topology: tuple[tuple[float, str], ...]
     deadline_misses: dict[str, int]
     n_incomplete_ticks: int
+    left: tuple[Departure, ...] = ()
 
     @property
     def followers(self) -> tuple[str, ...]:
@@ -93,16 +120,25 @@ class Series:
         if s.shape[2] != v.shape[2]:
             s, v = s[:, :, self.position], v[:, :, self.position]
         target = np.einsum("tpq,tqn->tpn", self.w, v)
-        return np.asarray(np.linalg.norm((s - target).reshape(len(s), -1), axis=1))
+        # followers that left (NaN rows) do not count; a target that is undefined does
+        present = np.isfinite(s).all(axis=2, keepdims=True)
+        diff = np.where(present, s - target, 0.0)
+        return np.asarray(np.sqrt(np.sum(diff * diff, axis=(1, 2))))
 
     def hull_distances(self, which: str) -> FloatArray:
-        """(T, p) distance of each follower's ``x`` or ``eta`` position to the leaders' hull."""
+        """(T, p) distance of each follower's ``x`` or ``eta`` position to the leaders' hull
+        (NaN once a follower has left)."""
         pts = self.positions(which)
         verts = self.positions("v")
         t, p, d = pts.shape
+        out = np.full((t, p), np.nan)
         if t == 0 or verts.shape[1] == 0 or d == 0:
-            return np.full((t, p), np.nan)
-        rows = metrics.hull_distances(pts.reshape(t * p, d), np.repeat(verts, p, axis=0))
+            return out
+        flat, vs = pts.reshape(t * p, d), np.repeat(verts, p, axis=0)
+        ok = np.isfinite(flat).all(axis=1)
+        rows = np.full(t * p, np.nan)
+        if ok.any():
+            rows[ok] = metrics.hull_distances(flat[ok], vs[ok])
         return rows.reshape(t, p)
 
 
@@ -116,8 +152,17 @@ def load_series(session: Session) -> Series:
     beacons: dict[str, list[int]] = {f: [] for f in meta.followers}
     switches: list[tuple[int, str]] = []
     misses: dict[str, int] = dict.fromkeys(meta.followers, 0)
+    presence: dict[str, list[Presence]] = {}
+    exits: dict[str, VehicleEvent] = {}
+    stopped = False  # the clock's stop seen (messages are in the order recorded)
     for msg in session.messages:
         rec = msg.record
+        if isinstance(rec, ClockTick) and rec.phase == "stop":
+            stopped = True
+        elif isinstance(rec, Presence) and not stopped:  # after the stop, all leave
+            presence.setdefault(rec.agent_id, []).append(rec)
+        elif isinstance(rec, VehicleEvent) and rec.event == "exit":
+            exits.setdefault(rec.agent_id, rec)
         if isinstance(rec, Telemetry) and rec.agent_id in fidx:
             tel.setdefault(rec.tick, {}).setdefault(fidx[rec.agent_id], rec)
             misses[rec.agent_id] = max(misses[rec.agent_id], rec.deadline_misses)
@@ -129,7 +174,15 @@ def load_series(session: Session) -> Series:
             switches.append((rec.stamp_ns, rec.graph))
     p, q = len(meta.followers), len(meta.leaders)
     all_ticks = sorted(set(tel) | set(lead))
-    complete = [k for k in all_ticks if len(tel.get(k, {})) == p and len(lead.get(k, {})) == q]
+    left = _departures(meta, tel, lead, presence, exits)
+    gone_after = {fidx[d.agent]: d.last_tick for d in left if d.agent in fidx}
+
+    def complete_at(k: int) -> bool:
+        here = tel.get(k, {})
+        return len(lead.get(k, {})) == q and all(
+            i in here or gone_after.get(i, k) < k for i in range(p)) and bool(here)
+
+    complete = [k for k in all_ticks if complete_at(k)]
     complete = _consistent(complete, tel, lead)
     t_count = len(complete)
     nx, nu, nv = _dims(complete, tel, lead)
@@ -145,16 +198,17 @@ def load_series(session: Session) -> Series:
     w = np.full((t_count, p, q), np.nan)
     stamps = np.zeros(t_count, dtype=np.int64)
     graphs: list[str] = []
-    w_cache: dict[tuple[tuple[tuple[str, float], ...], ...], FloatArray] = {}
+    w_cache: dict[tuple[tuple[str, tuple[tuple[str, float], ...]], ...], FloatArray] = {}
     for row, k in enumerate(complete):
-        recs = [tel[k][i] for i in range(p)]
-        for i, r in enumerate(recs):
+        recs = [tel[k][i] for i in range(p) if i in tel[k]]
+        for r in recs:
+            i = fidx[r.agent_id]
             x[row, i], eta[row, i], u[row, i] = r.x, r.eta, r.u
         for j in range(q):
             v[row, j] = lead[k][j].v
         stamps[row] = min(r.stamp_ns for r in recs)
         graphs.append(recs[0].graph if recs else "")
-        wkey = tuple(r.weights for r in recs)
+        wkey = tuple((r.agent_id, r.weights) for r in recs)
         if wkey not in w_cache:
             w_cache[wkey] = _target(meta, recs)
         w[row] = w_cache[wkey]
@@ -174,7 +228,42 @@ def load_series(session: Session) -> Series:
         topology=tuple(((s - t0) / 1e9, g) for s, g in sorted(switches)),
         deadline_misses=misses,
         n_incomplete_ticks=len(all_ticks) - t_count,
+        left=tuple(Departure(d.agent, (round(d.t_s) - t0) / 1e9, d.last_tick, d.reason)
+                   for d in left),
     )
+
+
+def _departures(meta: SessionMeta, tel: dict[int, dict[int, Telemetry]],
+                lead: dict[int, dict[int, LeaderState]], presence: dict[str, list[Presence]],
+                exits: dict[str, VehicleEvent]) -> list[Departure]:
+    """Agents whose records stop before the others' and whose liveliness went (and did
+    not come back) or whose exit was recorded; ``t_s`` here is a stamp in ns (the caller
+    makes it seconds of the run)."""
+    last: dict[str, int] = {}
+    for k, per in tel.items():
+        for i in per:
+            f = meta.followers[i]
+            last[f] = max(last.get(f, -1), k)
+    for k, per_l in lead.items():
+        for j in per_l:
+            ld = meta.leaders[j]
+            last[ld] = max(last.get(ld, -1), k)
+    if not last:
+        return []
+    end = max(last.values())
+    out = []
+    for agent in (*meta.followers, *meta.leaders):
+        seen = presence.get(agent, [])
+        went = bool(seen) and not seen[-1].alive
+        if agent not in last or last[agent] >= end or not (went or agent in exits):
+            continue
+        ex = exits.get(agent)
+        when = ex.stamp_ns if ex is not None else seen[-1].stamp_ns
+        if ex is None and when == 0:  # no stamp known: the period after its last record
+            when = round((last[agent] + 1) * meta.dt_s * 1e9)
+        reason = ex.detail if ex is not None else "its liveliness went"
+        out.append(Departure(agent, float(when), last[agent], reason))
+    return sorted(out, key=lambda d: d.t_s)
 
 
 def _dims(
@@ -203,12 +292,17 @@ def _consistent(
 
 
 def _target(meta: SessionMeta, recs: list[Telemetry]) -> FloatArray:
+    """W (p, q) from one tick's recorded weights, over the followers recorded (rows of
+    followers that left: NaN)."""
     weights = {r.agent_id: dict(r.weights) for r in recs}
+    here = [f for f in meta.followers if f in weights]
+    out = np.full((len(meta.followers), len(meta.leaders)), np.nan)
     try:
-        a, b = metrics.weight_matrices(weights, meta.followers, meta.leaders)
-        return metrics.containment_target(a, b)
+        a, b = metrics.weight_matrices(weights, here, meta.leaders)
+        out[[meta.followers.index(f) for f in here]] = metrics.containment_target(a, b)
     except ValueError:  # GraphError included: no containment target this tick
-        return np.full((len(meta.followers), len(meta.leaders)), np.nan)
+        pass
+    return out
 
 
 def _num(value: float | np.floating[Any] | None) -> float | None:
@@ -222,14 +316,26 @@ def _hull_block(series: Series, which: str) -> tuple[dict[str, dict[str, float |
     d = series.hull_distances(which)
     t = len(series.t)
     third = d[(2 * t) // 3 :]
+
+    def last(col: FloatArray) -> float | None:
+        finite = col[np.isfinite(col)]
+        return _num(finite[-1]) if len(finite) else None
+
+    def peak(col: FloatArray) -> float | None:
+        finite = col[np.isfinite(col)]
+        return _num(np.max(finite)) if len(finite) else None
+
     per = {
-        f: {
-            "final": _num(d[-1, i]) if t else None,
-            "max_last_third": _num(np.max(third[:, i])) if t else None,
-        }
+        f: {"final": last(d[:, i]), "max_last_third": peak(third[:, i])}
         for i, f in enumerate(series.followers)
     }
-    worst = d.max(axis=1) if d.shape[1] else np.zeros(t)
+    # the worst of the followers still there (a tick's all-NaN row stays NaN)
+    worst = np.full(t, np.nan)
+    if d.shape[1]:
+        rows = np.isfinite(d).any(axis=1)
+        worst[rows] = np.nanmax(d[rows], axis=1)
+    else:
+        worst = np.zeros(t)
     return per, worst
 
 
@@ -239,7 +345,9 @@ def _min_pairwise(series: Series) -> float | None:
     if p < 2 or len(pos) == 0:
         return None
     ii, jj = np.triu_indices(p, k=1)
-    return _num(np.linalg.norm(pos[:, ii] - pos[:, jj], axis=2).min())
+    dist = np.linalg.norm(pos[:, ii] - pos[:, jj], axis=2)
+    finite = dist[np.isfinite(dist)]
+    return _num(finite.min()) if len(finite) else None
 
 
 def _scenario_name(scenario: dict[str, Any]) -> str | None:
@@ -249,8 +357,11 @@ def _scenario_name(scenario: dict[str, Any]) -> str | None:
     return None
 
 
-def summarize_session(session: Session, series: Series | None = None) -> dict[str, Any]:
-    """The summary of a read session (``series`` if already loaded)."""
+def summarize_session(session: Session, series: Series | None = None,
+                      extra_left: Sequence[dict[str, Any]] = ()) -> dict[str, Any]:
+    """The summary of a read session (``series`` if already loaded). ``extra_left``: more
+    departures, as the summary's ``left`` entries, that the launcher knows and the file
+    cannot (an agent failing after the recorder stopped); one per agent."""
     s = series if series is not None else load_series(session)
     meta = session.meta
     t_count = len(s.t)
@@ -267,7 +378,7 @@ def summarize_session(session: Session, series: Series | None = None) -> dict[st
     for g in (*s.graphs, *(g for _, g in s.topology)):
         if g not in graphs_used:
             graphs_used.append(g)
-    return {
+    summary: dict[str, Any] = {
         "scenario": _scenario_name(meta.scenario),
         "swarm": meta.swarm,
         "clock": meta.clock,
@@ -295,12 +406,23 @@ def summarize_session(session: Session, series: Series | None = None) -> dict[st
         "graphs_used": graphs_used,
         "topology_switches": len(s.topology),
         "deadline_misses": dict(s.deadline_misses),
+        "left": _left(s.left, extra_left),
         "messages_read": session.n_read,
         "messages_undecodable": session.n_undecodable,
         "truncated": session.truncated,
         "problem": session.problem,
         "parameters": meta.scenario,
     }
+    from corral.verdict import verdict
+
+    return {"verdict": verdict(summary, s).to_obj(), **summary}
+
+
+def _left(recorded: tuple[Departure, ...], extra: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    out = [{"agent": d.agent, "t_s": d.t_s, "last_tick": d.last_tick, "reason": d.reason}
+           for d in recorded]
+    known = {d.agent for d in recorded}
+    return out + [dict(e) for e in extra if e.get("agent") not in known]
 
 
 def summarize(session_path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -327,11 +449,12 @@ def summary_json(summary: dict[str, Any]) -> str:
     return json.dumps(_jsonable(summary), indent=2, allow_nan=False) + "\n"
 
 
-def write_summary(session_path: str | os.PathLike[str],
-                  out_path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Summarise ``session_path`` into pretty JSON at ``out_path``; returns the summary."""
+def write_summary(session_path: str | os.PathLike[str], out_path: str | os.PathLike[str],
+                  extra_left: Sequence[dict[str, Any]] = ()) -> dict[str, Any]:
+    """Summarise ``session_path`` into pretty JSON at ``out_path``; returns the summary
+    (``extra_left``: see :func:`summarize_session`)."""
     out = Path(out_path)
-    summary = summarize(session_path)
+    summary = summarize_session(read_session(session_path), extra_left=extra_left)
     try:
         out.write_text(summary_json(summary))
     except OSError as exc:

@@ -4,11 +4,19 @@ The launcher validates the scenario first (nothing starts on bad input), then op
 its own Zenoh session in router mode on ``tcp/127.0.0.1:<free port>`` -- the embedded
 hub, so no router or configuration is needed -- and starts the children as Zenoh
 clients of it, multicast scouting off: nothing leaves loopback and a second swarm on
-the same machine has its own hub. Each child's output goes to ``DIR/logs/<name>.log``.
+the same machine has its own hub. The hub's endpoint is written to a per-user runtime
+file named after the swarm (:mod:`corral.hubs`) while the swarm runs, which is how
+``corral fleet`` finds it. Each child's output goes to ``DIR/logs/<name>.log``.
 
-A child that dies is reported with its exit code and the last lines of its log, and
-the others are stopped; Ctrl-C stops every child (the recorder closes its file first);
-no child is left running on any path out of :func:`run_swarm`.
+An agent that exits during the run leaves it, and the others go on without it (the
+clock stops waiting for it, its neighbours drop its edges: the graph as heard); the
+launcher records why (an ``exit`` event on ``corral/<swarm>/event/<id>``: exit code
+and the last ``error:`` line of its log), and :class:`SwarmResult` lists the
+departures. ``on_agent_exit="stop"`` stops every child instead. An agent that fails
+before the run has started stops the swarm whatever the option (the clock would wait
+for its hello), as does the clock or the recorder failing. Ctrl-C stops every child (the
+recorder closes its file first); no child is left running on any path out of
+:func:`run_swarm`.
 """
 
 from __future__ import annotations
@@ -32,11 +40,23 @@ if TYPE_CHECKING:
 
 from agent.errors import CorralError, WireError
 from agent.scenario import Scenario
-from agent.wire import Beacon, ClockTick, Telemetry, decode, decode_keyed, key
+from agent.wire import (
+    Beacon,
+    ClockTick,
+    Telemetry,
+    VehicleEvent,
+    decode,
+    decode_keyed,
+    encode,
+    key,
+)
+from corral.hubs import HubRecord, register_hub
 
 __all__ = [
     "MAVLINK_SIM",
+    "ON_AGENT_EXIT",
     "Child",
+    "Departure",
     "SwarmProcesses",
     "SwarmResult",
     "free_port",
@@ -48,6 +68,8 @@ STOP_TIMEOUT_S = 10.0
 #: the plant "URI" that asks for a simulated vehicle: one per such follower, in one
 #: ``vehicles`` child (bridge._mavlink_sims), each follower pointed at its own over TCP
 MAVLINK_SIM = "mavlink-sim"
+#: what an agent's exit during the run does: the others go on, or everyone stops
+ON_AGENT_EXIT = ("continue", "stop")
 
 
 @dataclass
@@ -74,6 +96,31 @@ class Child:
         if self.log is not None:
             self.log.close()
 
+    def why(self, code: int) -> str:
+        """The exit in words: the code (or signal) and the last ``error:`` line logged."""
+        how = (f"killed by {signal.Signals(-code).name}" if code < 0 and -code in
+               signal.valid_signals() else f"exited with code {code}")
+        try:
+            lines = self.log_path.read_text(errors="replace").splitlines()
+        except OSError:
+            lines = []
+        error = next((ln[len("error: "):] for ln in reversed(lines) if ln.startswith("error: ")), "")
+        return f"{how}: {error}" if error else how
+
+
+@dataclass(frozen=True)
+class Departure:
+    """A child that exited before the end of the run (or failed at its end)."""
+
+    name: str
+    code: int | None  # None: did not exit when it should have, and was stopped
+    reason: str
+    wall_ns: int
+
+    @property
+    def failed(self) -> bool:
+        return self.code != 0
+
 
 @dataclass
 class SwarmResult:
@@ -82,6 +129,11 @@ class SwarmResult:
     broadcasts: int = 0
     wall_s: float = 0.0
     exit_codes: dict[str, int] = field(default_factory=dict)
+    departures: list[Departure] = field(default_factory=list)
+
+    @property
+    def failed(self) -> list[Departure]:
+        return [d for d in self.departures if d.failed]
 
 
 def free_port() -> int:
@@ -109,11 +161,16 @@ class SwarmProcesses:
 
     def __init__(self, sc: Scenario, scenario_path: str, overrides: Sequence[str], out: Path,
                  clock: str = "lockstep", speed: float | None = None,
-                 plants: dict[str, str] | None = None) -> None:
-        self.sc, self.out = sc, out
+                 plants: dict[str, str] | None = None, on_agent_exit: str = "continue") -> None:
+        if on_agent_exit not in ON_AGENT_EXIT:
+            raise CorralError(f"--on-agent-exit: expected one of {', '.join(ON_AGENT_EXIT)}, "
+                              f"found {on_agent_exit!r}")
+        self.sc, self.out, self.clock, self.speed = sc, out, clock, speed or 1.0
+        self.on_agent_exit = on_agent_exit
+        self.port = free_port()
         self.logs = out / "logs"
         self.logs.mkdir(parents=True, exist_ok=True)
-        self.hub_cfg, self.client_cfg = hub_configs(out, free_port())
+        self.hub_cfg, self.client_cfg = hub_configs(out, self.port)
         self.session = out / "session.mcap"
         common = [scenario_path, *[a for o in overrides for a in ("--set", o)],
                   "--clock", clock, "--config", str(self.client_cfg)]
@@ -145,11 +202,26 @@ class SwarmProcesses:
         self.children = {name: Child(name, a, self.logs / f"{name}.log") for name, a in argv.items()}
         self.env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.hub: ZenohBus | None = None
+        #: where ``corral fleet`` finds the swarm of this name (set on entry)
+        self.registered: HubRecord | None = None
+        self._registration: contextlib.ExitStack | None = None
+        self._run = threading.Event()  # the clock has started the run
+        self._run_ns = 0  # the run's time of the last clock message (lockstep)
+        self._epoch_ns = 0  # realtime: the run's start
 
     def __enter__(self) -> SwarmProcesses:
         from agent.bus import ZenohBus, ZenohOptions
 
         self.hub = ZenohBus(ZenohOptions(config_file=self.hub_cfg))
+        self.hub.subscribe(key(self.sc.swarm, "clock"), self._on_clock)
+        self._registration = contextlib.ExitStack()
+        try:
+            self.registered = self._registration.enter_context(register_hub(HubRecord(
+                self.sc.swarm, f"tcp/127.0.0.1:{self.port}", str(self.client_cfg.resolve()),
+                os.getpid(), str(self.out.resolve()))))
+        except (CorralError, OSError) as exc:  # the swarm runs; fleet needs --config then
+            print(f"warning: corral fleet will not find this swarm by name: {exc}",
+                  file=sys.stderr)
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -160,8 +232,37 @@ class SwarmProcesses:
         finally:
             for c in self.children.values():
                 c.finish()
+            if self._registration is not None:
+                self._registration.close()
             if self.hub is not None:
                 self.hub.close()
+
+    def _on_clock(self, _k: str, payload: bytes) -> None:
+        try:
+            msg = decode("clock", payload)
+        except WireError:
+            return
+        if isinstance(msg, ClockTick) and msg.phase in ("trigger", "update", "start"):
+            self._run_ns = msg.stamp_ns
+            if msg.phase == "start":
+                self._epoch_ns = msg.stamp_ns
+            self._run.set()
+
+    def run_ns(self) -> int:
+        """The run's time now, in its records' terms (lockstep: simulated; realtime: the
+        epoch plus wall time elapsed times the speed)."""
+        if self.clock == "realtime" and self._epoch_ns:
+            return self._epoch_ns + max(0, round((time.time_ns() - self._epoch_ns) * self.speed))
+        return self._run_ns
+
+    def _left(self, c: Child, code: int) -> Departure:
+        """Record ``c``'s exit in the session (an ``exit`` event) and return it."""
+        d = Departure(c.name, code, c.why(code), time.time_ns())
+        if self.hub is not None and c.name in self.sc.follower_ids + self.sc.leader_ids:
+            detail = d.reason if len(d.reason) <= 200 else d.reason[:199] + "…"
+            self.hub.publish(key(self.sc.swarm, "event", c.name),
+                             encode(VehicleEvent(c.name, self.run_ns(), "exit", detail)))
+        return d
 
     def start(self, names: Sequence[str] | None = None) -> None:
         for name in names or list(self.children):
@@ -180,9 +281,59 @@ class SwarmProcesses:
         c.log_path = self.logs / f"{name}.restarted.log"
         c.start(self.env)
 
-    def supervise(self, ignore: Sequence[str] = ()) -> None:
-        _supervise([c for n, c in self.children.items() if n not in ignore],
-                   self.children["clock"], self.children["recorder"], self.services)
+    def supervise(self, ignore: Sequence[str] = ()) -> list[Departure]:
+        """Run to the end: wait for the clock and the recorder to finish, then for the
+        agents; the children (other than ``ignore``) that left on the way, in order.
+        Raises CorralError (after stopping every child) if the clock or the recorder
+        fails, if an agent fails before the run started, or if one exits while
+        ``on_agent_exit`` is "stop". ``services`` (simulated vehicles) are not waited
+        for at the end: they run until stopped."""
+        watched = [c for n, c in self.children.items() if n not in ignore]
+        clock, recorder = self.children["clock"], self.children["recorder"]
+        departed: dict[str, Departure] = {}
+
+        def fail(c: Child, code: int) -> CorralError:
+            _stop_all(watched)
+            return CorralError(f"{c.name} exited with code {code}; last lines of "
+                               f"{c.log_path}:\n{c.tail()}")
+
+        while True:
+            for c in watched:
+                assert c.proc is not None
+                code = c.proc.poll()
+                if code is None or c.name in departed:
+                    continue
+                if c in (clock, recorder):  # the run's own: no run without them
+                    if code != 0:
+                        raise fail(c, code)
+                    continue
+                if code != 0 and (self.on_agent_exit == "stop" or not self._run.is_set()):
+                    raise fail(c, code)
+                departed[c.name] = self._left(c, code)
+                _log_departure(departed[c.name])
+            assert clock.proc is not None and recorder.proc is not None
+            if clock.proc.returncode == 0 and recorder.proc.poll() == 0:
+                break
+            time.sleep(0.05)  # polling child processes; there is no portable wait-for-any
+        # the run is over: give the agents their moment to exit after the stop
+        deadline = time.monotonic() + STOP_TIMEOUT_S
+        for c in watched:
+            assert c.proc is not None
+            if c.name in self.services or c.name in departed:
+                continue
+            try:
+                code = c.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                departed[c.name] = Departure(c.name, None, "did not exit after the clock's "
+                                             "stop (stopped)", time.time_ns())
+                _log_departure(departed[c.name])
+                continue
+            if code != 0:
+                if self.on_agent_exit == "stop":
+                    raise fail(c, code)
+                departed[c.name] = Departure(c.name, code, c.why(code), time.time_ns())
+                _log_departure(departed[c.name])
+        return list(departed.values())
 
     def exit_codes(self) -> dict[str, int | None]:
         return {n: (c.proc.returncode if c.proc else None) for n, c in self.children.items()}
@@ -191,9 +342,10 @@ class SwarmProcesses:
 def run_swarm(sc: Scenario, scenario_path: str, overrides: Sequence[str], out: Path,
               clock: str = "lockstep", speed: float | None = None,
               plants: dict[str, str] | None = None, progress: bool = False,
-              foxglove_port: int | None = None) -> SwarmResult:
-    """Run the swarm to the end; raises CorralError (after stopping every child) if a
-    child fails. The session is at ``out/session.mcap``. ``foxglove_port``: also serve
+              foxglove_port: int | None = None, on_agent_exit: str = "continue") -> SwarmResult:
+    """Run the swarm to the end; the agents that left on the way are in the result's
+    ``departures`` (see :meth:`SwarmProcesses.supervise` for what raises CorralError,
+    after stopping every child). The session is at ``out/session.mcap``. ``foxglove_port``: also serve
     the swarm live over Foxglove's WebSocket protocol on 127.0.0.1 (0: any free port)."""
     result = SwarmResult(out / "session.mcap")
     lock = threading.Lock()
@@ -222,18 +374,19 @@ def run_swarm(sc: Scenario, scenario_path: str, overrides: Sequence[str], out: P
             if isinstance(rec, Beacon):
                 result.broadcasts += 1
             elif isinstance(rec, Telemetry):
-                result.ticks = rec.tick + 1
+                result.ticks = max(result.ticks, rec.tick + 1)
         bar.update(result.ticks, result.broadcasts)
 
     t0 = time.perf_counter()
     try:
-        with SwarmProcesses(sc, scenario_path, overrides, out, clock, speed, plants) as sw:
+        with SwarmProcesses(sc, scenario_path, overrides, out, clock, speed, plants,
+                            on_agent_exit) as sw:
             assert sw.hub is not None
             if clock == "lockstep":
                 sw.hub.subscribe(key(sc.swarm, "clock"), on_clock)
             else:
                 sw.hub.subscribe(f"corral/{sc.swarm}/beacon/*", on_realtime)
-                sw.hub.subscribe(key(sc.swarm, "telemetry", sc.follower_ids[0]), on_realtime)
+                sw.hub.subscribe(f"corral/{sc.swarm}/telemetry/*", on_realtime)
             with contextlib.ExitStack() as live:
                 if foxglove_port is not None:
                     from corral.foxglove import serve_live  # bridge: only when asked for
@@ -242,7 +395,7 @@ def run_swarm(sc: Scenario, scenario_path: str, overrides: Sequence[str], out: P
                                                          position=sc.position))
                     print(f"foxglove: live view on ws://127.0.0.1:{view.port}", flush=True)
                 sw.start()
-                sw.supervise()
+                result.departures = sw.supervise()
             result.exit_codes = {n: c for n, c in sw.exit_codes().items() if c is not None}
     finally:
         bar.close()
@@ -250,36 +403,8 @@ def run_swarm(sc: Scenario, scenario_path: str, overrides: Sequence[str], out: P
     return result
 
 
-def _supervise(children: list[Child], clock_child: Child, recorder: Child,
-               services: frozenset[str] = frozenset()) -> None:
-    """Wait for the clock and the recorder to finish; a failure stops everyone.
-    ``services`` (simulated vehicles) are not waited for: they run until stopped."""
-    while True:
-        for c in children:
-            assert c.proc is not None
-            code = c.proc.poll()
-            if code is not None and code != 0:
-                _stop_all(children)
-                raise CorralError(f"{c.name} exited with code {code}; last lines of "
-                                  f"{c.log_path}:\n{c.tail()}")
-        assert clock_child.proc is not None and recorder.proc is not None
-        if clock_child.proc.returncode == 0 and recorder.proc.poll() == 0:
-            # the run is over: give the agents their moment to exit after the stop
-            deadline = time.monotonic() + STOP_TIMEOUT_S
-            for c in children:
-                assert c.proc is not None
-                if c.name in services:
-                    continue
-                try:
-                    c.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    raise CorralError(f"{c.name} did not exit after the clock's stop; last "
-                                      f"lines of {c.log_path}:\n{c.tail()}") from None
-                if c.proc.returncode != 0:
-                    raise CorralError(f"{c.name} exited with code {c.proc.returncode}; last "
-                                      f"lines of {c.log_path}:\n{c.tail()}")
-            return
-        time.sleep(0.05)  # polling child processes; there is no portable wait-for-any
+def _log_departure(d: Departure) -> None:
+    print(f"swarm: {d.name} left the run: {d.reason}", file=sys.stderr, flush=True)
 
 
 def _stop_all(children: list[Child]) -> None:
