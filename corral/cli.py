@@ -275,8 +275,30 @@ def _swarm_plants(sc: Scenario, items: list[str], clock: str | None) -> tuple[di
     return plants, clock or ("realtime" if vehicles else "lockstep")
 
 
+def _fleet_bus(args: argparse.Namespace, sc: Scenario):  # type: ignore[no-untyped-def]
+    """The bus of ``corral fleet``: where the Zenoh flags say; without any, the hub of
+    the swarm of that name running on this machine (its runtime file, corral.hubs)."""
+    from agent.bus import ZenohBus, ZenohOptions
+    from corral.hubs import find_hub, runtime_dir
+
+    if any((args.zenoh_mode, args.zenoh_connect, args.zenoh_listen, args.zenoh_config)):
+        return _bus(args)
+    notes: list[str] = []
+    hub = find_hub(sc.swarm, notes)
+    for note in notes:
+        print(f"note: {note}", file=sys.stderr)
+    if hub is None:
+        raise CorralError(f"no swarm named {sc.swarm!r} is running on this machine (corral "
+                          f"swarm writes {runtime_dir() / (sc.swarm + '.json')} while it runs); "
+                          f"for a swarm elsewhere give the Zenoh flags, e.g. --connect "
+                          f"tcp/HOST:7447")
+    cfg = Path(hub.client_config)
+    return ZenohBus(ZenohOptions(config_file=cfg) if cfg.is_file()
+                    else ZenohOptions(mode="client", connect=(hub.endpoint,)))
+
+
 def cmd_fleet(args: argparse.Namespace) -> int:
-    from bridge.fleet import CommandWatch, send_commands
+    from bridge.fleet import CommandWatch, StatusWatch, send_commands
 
     sc = _load(args)
     ids = list(args.id or sc.follower_ids)
@@ -284,7 +306,17 @@ def cmd_fleet(args: argparse.Namespace) -> int:
     if unknown:
         raise CorralError(f"--id {unknown[0]}: not a follower of {sc.source} "
                           f"(followers {', '.join(sc.follower_ids)})")
-    with _bus(args) as bus, CommandWatch(bus, sc.swarm, ids) as watch:
+    if args.action == "status":
+        with _fleet_bus(args, sc) as bus, StatusWatch(bus, sc.swarm, ids) as status_watch:
+            heard = status_watch.wait(args.timeout)
+        now = time.monotonic()
+        rows = [("follower", "lifecycle", "vehicle", "last telemetry")]
+        rows += [(fid, *heard[fid].row(now)) for fid in ids]
+        widths = [max(len(r[c]) for r in rows) for c in range(3)]
+        for r in rows:
+            print("  ".join(f"{r[c]:<{widths[c]}}" for c in range(3)) + "  " + r[3])
+        return 0 if all(heard[f].telemetry_at is not None for f in ids) else 1
+    with _fleet_bus(args, sc) as bus, CommandWatch(bus, sc.swarm, ids) as watch:
         send_commands(bus, sc.swarm, ids, args.action)
         silent = watch.wait(args.timeout)
     for fid in ids:
@@ -338,6 +370,7 @@ def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="corral", description="Distributed containment control "
                                  "of a swarm (event-triggered observers, variable coupling, "
                                  "switching topology).")
+    ap.add_argument("--version", action="version", version=f"corral {_version()}")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     def scenario_args(p: argparse.ArgumentParser) -> None:
@@ -413,12 +446,16 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="print nothing on success")
     p.set_defaults(func=cmd_swarm)
 
-    p = sub.add_parser("fleet", help="operator command to vehicle followers: land, hold, kill")
-    p.add_argument("action", choices=("land", "hold", "kill"))
+    p = sub.add_parser("fleet", help="operator command to vehicle followers: land, hold, "
+                       "kill; or their status", description="Reaches the swarm of the "
+                       "scenario's name that corral swarm runs on this machine; with Zenoh "
+                       "flags, goes where they say.")
+    p.add_argument("action", choices=("land", "hold", "kill", "status"))
     scenario_args(p)
     p.add_argument("--id", action="append", metavar="ID", help="follower (default: all)")
     p.add_argument("--timeout", type=float, default=5.0, metavar="S",
-                   help="wait this long for every follower to acknowledge (default 5)")
+                   help="wait this long for every follower to acknowledge, or to be heard "
+                        "(status) (default 5)")
     from agent.bus import add_zenoh_arguments
 
     add_zenoh_arguments(p)
@@ -439,11 +476,34 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("corral")
+    except PackageNotFoundError:  # run from a source tree that was not installed
+        return "unknown (not installed)"
+
+
+#: what ``corral`` alone prints after the commands: the README's two commands
+START_HERE = """\
+Start here (in a clone of the repository):
+  make demo   # set-up, then the paper's system as a 7-process swarm over Zenoh;
+              # prints the verdict and writes out/demo/report.html
+  make test   # same set-up, then the whole test suite
+`corral COMMAND --help` says more about each command."""
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args_list = list(sys.argv[1:] if argv is None else argv)
     if args_list[:1] == ["vehicle-sim"]:
         return cmd_vehicle_sim(args_list[1:])
     parser = _parser()
+    if not args_list:
+        parser.print_help()
+        print()
+        print(START_HERE)
+        return 0
     try:
         args = parser.parse_args(args_list)
     except SystemExit as exc:  # argparse already printed its one-line usage error

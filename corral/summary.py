@@ -53,8 +53,8 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class Departure:
-    """An agent that left the run before its end: ``t_s`` when (s, the run's time),
-    ``last_tick`` its last recorded period, ``reason`` why (``corral swarm``'s exit
+    """An agent that left the run before its end: ``t_s`` when (s, the run's time: the
+    first period it did not run), ``last_tick`` its last recorded period, ``reason`` why (``corral swarm``'s exit
     record, or that its liveliness went)."""
 
     agent: str
@@ -240,14 +240,17 @@ def _departures(meta: SessionMeta, tel: dict[int, dict[int, Telemetry]],
     not come back) or whose exit was recorded; ``t_s`` here is a stamp in ns (the caller
     makes it seconds of the run)."""
     last: dict[str, int] = {}
+    stamp: dict[str, int] = {}  # of its last record
     for k, per in tel.items():
-        for i in per:
+        for i, r in per.items():
             f = meta.followers[i]
-            last[f] = max(last.get(f, -1), k)
+            if k > last.get(f, -1):
+                last[f], stamp[f] = k, r.stamp_ns
     for k, per_l in lead.items():
-        for j in per_l:
+        for j, ls in per_l.items():
             ld = meta.leaders[j]
-            last[ld] = max(last.get(ld, -1), k)
+            if k > last.get(ld, -1):
+                last[ld], stamp[ld] = k, ls.stamp_ns
     if not last:
         return []
     end = max(last.values())
@@ -258,9 +261,8 @@ def _departures(meta: SessionMeta, tel: dict[int, dict[int, Telemetry]],
         if agent not in last or last[agent] >= end or not (went or agent in exits):
             continue
         ex = exits.get(agent)
-        when = ex.stamp_ns if ex is not None else seen[-1].stamp_ns
-        if ex is None and when == 0:  # no stamp known: the period after its last record
-            when = round((last[agent] + 1) * meta.dt_s * 1e9)
+        # when: the first period it did not run (its process may take longer to go)
+        when = stamp[agent] + round(meta.dt_s * 1e9)
         reason = ex.detail if ex is not None else "its liveliness went"
         out.append(Departure(agent, float(when), last[agent], reason))
     return sorted(out, key=lambda d: d.t_s)

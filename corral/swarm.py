@@ -301,13 +301,11 @@ class SwarmProcesses:
             for c in watched:
                 assert c.proc is not None
                 code = c.proc.poll()
-                if code is None or c.name in departed:
+                if code is None or code == 0 or c.name in departed:  # 0: its part is done
                     continue
                 if c in (clock, recorder):  # the run's own: no run without them
-                    if code != 0:
-                        raise fail(c, code)
-                    continue
-                if code != 0 and (self.on_agent_exit == "stop" or not self._run.is_set()):
+                    raise fail(c, code)
+                if self.on_agent_exit == "stop" or not self._run.is_set():
                     raise fail(c, code)
                 departed[c.name] = self._left(c, code)
                 _log_departure(departed[c.name])
