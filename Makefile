@@ -18,9 +18,19 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
+# The paper's system (its plants, gains, observers, variable coupling and event trigger)
+# on its graph G1 without switching, as 7 processes over Zenoh: the followers end inside
+# the leaders' hull. The paper's own case, G1 -> G2 -> G3 every second, is one more
+# command, and its verdict says why it is not contained (docs/paper.md, section 9).
 demo: $(STAMP)
-	$(VENV)/bin/corral swarm scenarios/paper.toml --clock lockstep --out $(DEMO_OUT) --report
+	$(VENV)/bin/corral swarm scenarios/paper.toml --set topology.switching=fixed --out $(DEMO_OUT) --report
+	@echo
+	@echo "The paper's own case, its graphs switching every second (the plants cannot follow;"
+	@echo "the verdict says so and why):"
+	@echo "  $(VENV)/bin/corral swarm scenarios/paper.toml --out out/paper-switching --report"
+	@echo
 	@echo "report: $(DEMO_OUT)/report.html"
+	@$(PY) -c "import json, sys; print('verdict:', json.load(open(sys.argv[1]))['verdict']['line'])" $(DEMO_OUT)/summary.json
 
 sysdeps:
 	@missing=""; for c in nft ip openssl chromium chromedriver; do command -v $$c >/dev/null || missing=1; done; \

@@ -336,7 +336,8 @@ def _verdict_html(summary: dict[str, Any]) -> str:
         ("minimum distance between two followers", _num(summary.get("min_pairwise_distance"))),
         ("final containment error ‖x − (W⊗I)v‖", _num(summary.get("containment_error_final"))),
         ("graphs used", html.escape(", ".join(summary.get("graphs_used") or [])) +
-         f" ({summary.get('topology_switches', 0)} topology events)"),
+         f" ({summary.get('topology_switches', 0)} topology "
+         f"event{'' if summary.get('topology_switches') == 1 else 's'})"),
         ("agents that left the run",
          ", ".join(f"{html.escape(a)}" + (f" at {d['t_s']:.1f} s" if isinstance(d.get("t_s"), int | float) else "")
                    for a, d in left.items()) or "none"),
@@ -387,7 +388,8 @@ def _params_html(params: dict[str, Any]) -> str:
         nested = {k: v for k, v in body.items() if isinstance(v, dict)}
         flat = [(k, v) for k, v in body.items() if not isinstance(v, dict)]
         rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{_cell(v)}</td></tr>" for k, v in flat)
-        if nested and all(not isinstance(x, dict) for sub in nested.values() for x in sub.values()):
+        if len(nested) > 1 and all(not isinstance(x, dict) for sub in nested.values()
+                                   for x in sub.values()):  # followers, leaders: a row each
             keys = list(dict.fromkeys(k for sub in nested.values() for k in sub))
             head = "<tr><th></th>" + "".join(f"<th>{html.escape(k)}</th>" for k in keys) + "</tr>"
             rows += "<tr><td colspan=\"2\"><table class=\"params\">" + head + "".join(
@@ -395,9 +397,11 @@ def _params_html(params: dict[str, Any]) -> str:
                 + "".join(f"<td>{_cell(sub.get(k))}</td>" for k in keys) + "</tr>"
                 for name, sub in nested.items()) + "</table></td></tr>"
         else:
-            for name, sub in nested.items():
-                rows += (f"<tr><td>{html.escape(name)}</td><td>"
-                         f"{_params_html(sub) if isinstance(sub, dict) else _cell(sub)}</td></tr>")
+            for name, sub in nested.items():  # e.g. topology.graphs: a row per graph
+                inner = "".join(f"<tr><td>{html.escape(k)}</td><td>{_cell(v)}</td></tr>"
+                                for k, v in sub.items())
+                rows += (f"<tr><td>{html.escape(name)}</td><td><table class=\"params\">"
+                         f"{inner}</table></td></tr>")
         parts.append(f"<h3>{html.escape(section)}</h3><table class=\"params\">{rows}</table>")
     return "\n".join(parts)
 
@@ -477,7 +481,7 @@ def write_report(session_path: str | os.PathLike[str], out_dir: str | os.PathLik
 <p>Scenario <strong>{html.escape(str(name))}</strong>; session <code>{html.escape(str(session.path))}</code>,
 clock {html.escape(session.meta.clock)}, {len(series.t)} periods of {session.meta.dt_s:g} s{", <strong>truncated</strong>" if session.truncated else ""}.</p>
 {chr(10).join(sections)}
-<h2>Parameters</h2>
+<h2 id="parameters">Parameters</h2>
 {_params_html(params)}
 <h2>Every summary field</h2>
 <details><summary>summary.json, flattened</summary>
