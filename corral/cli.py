@@ -167,6 +167,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     html = write_report(session, out)
     print(f"wrote {html} ({summary.get('messages_read', '?')} messages read"
           + (", file was truncated" if summary.get("truncated") else "") + ")")
+    print(_verdict_text(summary))
     return 0
 
 
