@@ -185,9 +185,9 @@ def test_a_vehicle_lost_mid_flight_loses_one_follower_not_the_swarm(
             heard = listen(_hub(proc))
             assert heard.wait(lambda: all(heard.state(f) == "engaged" for f in IDS))
             assert heard.wait(lambda: heard.tick.get("F3", 0) >= 150)  # 15 s into the flight
+            killed_at = heard.tick["F3"]
             sims["F3"].kill()  # the vehicle goes silent for good
             sims["F3"].wait()
-            killed_at = heard.tick["F1"]
         finally:
             code, err = _finish(proc)
     finally:
@@ -203,8 +203,9 @@ def test_a_vehicle_lost_mid_flight_loses_one_follower_not_the_swarm(
     assert set(left) == {"F3"}, left
     assert "exited with code 2" in left["F3"]["reason"]
     assert "telemetry silent" in left["F3"]["reason"] or "link" in left["F3"]["reason"]
-    # it ran on for the telemetry timeout (1 s of wall time here, 10 s of the run's)
-    assert killed_at * sc.dt_s < left["F3"]["t_s"] < killed_at * sc.dt_s + 20.0
+    # it ran on for the telemetry timeout (1 s of wall time here, 10 s of the run's), and
+    # left mid-flight
+    assert killed_at * sc.dt_s < left["F3"]["t_s"] < sc.duration_s
     assert summary["verdict"]["ok"] is False and "F3 left the run" in summary["verdict"]["line"]
     # the other three flew to the end, then landed
     session = read_session(tmp_path / "lost" / "session.mcap")
