@@ -86,13 +86,14 @@ def verdict(summary: dict[str, Any], series: Any) -> Verdict:
     """The verdict of a run from its summary and :class:`corral.summary.Series`."""
     followers: list[str] = list(summary.get("followers") or [])
     left = {d["agent"]: d for d in summary.get("left") or []}
-    reasons: list[str] = []
+    departures: list[str] = []
     for d in left.values():
         when = f" at {d['t_s']:.1f} s" if isinstance(d.get("t_s"), int | float) else ""
-        reasons.append(f"{d['agent']} left the run{when}: {d['reason']}")
+        departures.append(f"{d['agent']} left the run{when}: {d['reason']}")
+    reasons: list[str] = []  # why not contained
     if not summary.get("ticks"):
-        reasons.append("no complete period was recorded")
-        return Verdict(False, False, 0.0, "Not contained: " + reasons[-1] + ".",
+        reasons = ["no complete period was recorded", *departures]
+        return Verdict(False, False, 0.0, "Not contained: " + "; ".join(reasons) + ".",
                        tuple(reasons))
     verts = series.positions("v")[-1]
     tol = max(TOLERANCE_OF_DIAMETER * _diameter(verts), 1e-9)
@@ -137,7 +138,8 @@ def verdict(summary: dict[str, Any], series: Any) -> Verdict:
     if contained and not left:
         line = f"Contained: {inside}."
     elif contained:
-        line = f"Contained, but {'; '.join(reasons)}; the {inside}."
+        line = f"Contained, but {'; '.join(departures)}; the {inside}."
     else:
-        line = f"Not contained: {reasons[0]}."
-    return Verdict(contained and not left, contained, tol, line, tuple(reasons))
+        line = f"Not contained: {'; '.join([reasons[0], *departures])}."
+    return Verdict(contained and not left, contained, tol, line,
+                   tuple([*reasons[:1], *departures, *reasons[1:]]))

@@ -12,7 +12,16 @@ import numpy as np
 import pytest
 
 from agent import metrics
-from agent.wire import Beacon, LeaderState, Telemetry, TopologyEvent
+from agent.wire import (
+    Beacon,
+    LeaderState,
+    Presence,
+    Telemetry,
+    TopologyEvent,
+    VehicleEvent,
+    encode,
+    key,
+)
 from corral.report import write_report
 from corral.session import SessionMeta, SessionWriter, read_session
 from corral.summary import load_series, summarize, write_summary
@@ -45,6 +54,7 @@ def make_session(
     drift: float = 0.0,
     chunk_size: int = 64 * 1024,
     extra_x: int = 0,
+    leave: tuple[str, int] | None = None,
 ) -> Path:
     """Followers at ``target + exp(-rate t) e0 + drift t``; eta converges twice as fast."""
     a, b = metrics.weight_matrices(WEIGHTS, FOLLOWERS, LEADERS)
@@ -71,7 +81,14 @@ def make_session(
             target = w @ v
             x = target + math.exp(-rate * t) * e0 + drift * t
             eta = target + math.exp(-2 * rate * t) * e0
+            if leave is not None and k == leave[1] + 1:  # as corral swarm records a loss
+                out.write(key("demo", "alive", leave[0]), "presence", stamp,
+                          encode(Presence(leave[0], False, stamp)))
+                out.write_record("demo", VehicleEvent(leave[0], stamp, "exit",
+                                                      "exited with code 2: lost"))
             for i, name in enumerate(FOLLOWERS):
+                if leave is not None and name == leave[0] and k > leave[1]:
+                    continue
                 out.write_record("demo", Telemetry(
                     agent_id=name, tick=k, stamp_ns=stamp, x=(*x[i], *[0.5] * extra_x), u=(0.1 * i, -0.1),
                     eta=tuple(eta[i]), graph=graph, weights=tuple(WEIGHTS[name].items()),
@@ -188,3 +205,34 @@ def test_report_writes_html_and_figures(session_path: Path, tmp_path: Path) -> N
 def test_report_of_session_without_ticks(tmp_path: Path) -> None:
     page = write_report(make_session(tmp_path / "empty.mcap", ticks=0), tmp_path / "r")
     assert "nothing to plot" in page.read_text()
+
+
+def test_verdict_of_converging_run(session_path: Path) -> None:
+    v = summarize(session_path)["verdict"]
+    assert v["ok"] is True and v["contained"] is True and v["reasons"] == []
+    assert v["line"].startswith("Contained: all 4 followers end inside the leaders' hull")
+    assert v["tolerance"] == pytest.approx(0.01 * 2 * math.sqrt(3), rel=1e-6)  # circle r=2
+
+
+def test_verdict_says_why_when_the_states_lag_the_observers(tmp_path: Path) -> None:
+    s = summarize(make_session(tmp_path / "drift.mcap", drift=1.0))
+    v = s["verdict"]
+    assert v["ok"] is False and v["contained"] is False
+    worst = max(FOLLOWERS, key=lambda f: s["hull_distance_x"][f]["final"])
+    assert v["line"].startswith(f"Not contained: {worst} ends "
+                                f"{s['hull_distance_x'][worst]['final']:.2g} outside the hull")
+    assert "its observer is inside the hull but its state has not caught up" in v["line"]
+
+
+def test_a_follower_that_left_is_listed_and_not_waited_for(tmp_path: Path) -> None:
+    s = summarize(make_session(tmp_path / "left.mcap", leave=("F4", 149)))
+    assert s["ticks"] == 300 and s["ticks_incomplete"] == 0  # the others' periods count
+    assert s["left"] == [{"agent": "F4", "t_s": pytest.approx(1.5), "last_tick": 149,
+                          "reason": "exited with code 2: lost"}]
+    assert s["hull_distance_x"]["F4"]["max_last_third"] is None
+    assert s["hull_distance_x"]["F1"]["final"] == 0.0
+    assert s["containment_error_final"] is not None  # W of the three still there
+    v = s["verdict"]
+    assert v["ok"] is False and v["contained"] is True
+    assert v["line"].startswith("Contained, but F4 left the run at 1.5 s: exited with code 2")
+    assert "the 3 other followers end inside the leaders' hull" in v["line"]
