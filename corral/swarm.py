@@ -384,7 +384,9 @@ def run_swarm(sc: Scenario, scenario_path: str, overrides: Sequence[str], out: P
                 sw.hub.subscribe(key(sc.swarm, "clock"), on_clock)
             else:
                 sw.hub.subscribe(f"corral/{sc.swarm}/beacon/*", on_realtime)
-                sw.hub.subscribe(f"corral/{sc.swarm}/telemetry/*", on_realtime)
+                # one follower's telemetry is enough to count periods (if it leaves, the
+                # bar stops; the run goes on)
+                sw.hub.subscribe(key(sc.swarm, "telemetry", sc.follower_ids[0]), on_realtime)
             with contextlib.ExitStack() as live:
                 if foxglove_port is not None:
                     from corral.foxglove import serve_live  # bridge: only when asked for
