@@ -43,22 +43,23 @@ def browser() -> Iterator[object]:
             driver.quit()
 
 
-def _report(tmp: Path, *sets: str) -> Path:
+def _report(tmp: Path, duration_s: float, *sets: str) -> Path:
     args = [a for s in sets for a in ("--set", s)]
-    assert main(["sim", str(PAPER), "--duration", "8", *args, "--out", str(tmp),
+    assert main(["sim", str(PAPER), "--duration", repr(duration_s), *args, "--out", str(tmp),
                  "--report", "--quiet"]) == 0
     return tmp / "report.html"
 
 
-@pytest.mark.parametrize(("sets", "verdict"), [
-    (("topology.switching=fixed",), "✔ Contained"),
-    ((), "✘ Not contained"),
+@pytest.mark.parametrize(("duration_s", "sets", "verdict"), [
+    (8.0, ("topology.switching=fixed",), "✔ Contained"),  # settled by 4.6 s
+    (3.0, (), "✘ Not contained"),  # the paper's switching every second
 ])
 def test_report_loads_with_every_image_and_the_verdict_first(
-        browser: object, tmp_path: Path, sets: tuple[str, ...], verdict: str) -> None:
+        browser: object, tmp_path: Path, duration_s: float, sets: tuple[str, ...],
+        verdict: str) -> None:
     from selenium.webdriver.support.ui import WebDriverWait
 
-    page = _report(tmp_path, *sets)
+    page = _report(tmp_path, duration_s, *sets)
     driver = browser
     driver.get(page.as_uri())  # type: ignore[attr-defined]
     WebDriverWait(driver, 60).until(  # type: ignore[arg-type]
