@@ -13,11 +13,15 @@ from pathlib import Path
 
 import pytest
 
+from agent.errors import CorralError
+from agent.scenario import load_scenario
 from agent.wire import Presence, Telemetry
 from corral.cli import main
 from corral.session import read_session
+from corral.summary import summarize
+from corral.swarm import SwarmProcesses
 from tests.conftest import PAPER, ROOT
-from tests.integration.swarmtools import attach, processes
+from tests.integration.swarmtools import TickWatch, attach, processes
 
 pytestmark = pytest.mark.slow
 FIXED = ["topology.switching=fixed", "duration_s=8"]  # G1: F4 -> F1
@@ -115,3 +119,36 @@ def test_two_swarms_do_not_interfere(tmp_path: Path) -> None:
         assert s["broadcasts"] == ref["broadcasts"]
         assert s["containment_error_final"] == pytest.approx(ref["containment_error_final"],
                                                              abs=1e-9)
+
+
+def test_killed_agent_is_a_departure_in_the_session_and_the_summary(tmp_path: Path) -> None:
+    sw, watch = processes(tmp_path, FIXED, speed=2.0)
+    with sw:
+        attach(sw, watch)
+        sw.start()
+        assert watch.wait_tick(200)
+        sw.kill("F4")
+        departed = sw.supervise()  # the others go on to the end
+        codes = sw.exit_codes()
+    assert [(d.name, d.code, d.reason) for d in departed] == [("F4", -9, "killed by SIGKILL")]
+    assert all(codes[n] == 0 for n in codes if n != "F4"), codes
+    s = summarize(sw.session)
+    assert [(d["agent"], d["reason"]) for d in s["left"]] == [("F4", "killed by SIGKILL")]
+    assert 2.0 <= s["left"][0]["t_s"] < 8.0 and s["ticks"] == 800
+    assert "F4 left the run" in s["verdict"]["line"] and not s["verdict"]["ok"]
+
+
+def test_on_agent_exit_stop_stops_everyone(tmp_path: Path) -> None:
+    sc = load_scenario(PAPER, FIXED)
+    sw = SwarmProcesses(sc, str(PAPER), FIXED, tmp_path, "lockstep", 2.0, on_agent_exit="stop")
+    watch = TickWatch()
+    with sw:
+        attach(sw, watch)
+        sw.start()
+        assert watch.wait_tick(200)
+        sw.kill("F4")
+        with pytest.raises(CorralError, match="F4 exited with code -9"):
+            sw.supervise()
+        codes = sw.exit_codes()
+    assert all(c is not None for c in codes.values()), codes  # nobody left running
+    assert _telemetry(sw.session, "F1")[-1].tick < 799  # stopped before the end
