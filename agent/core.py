@@ -177,7 +177,7 @@ class FollowerCore:
         u = control_input(self.K1, self.K2, x[None], self.eta)
         tele = Telemetry(self.id, k, self.epoch_ns + stamp_ns(k, sc.dt_s), tuple(x.tolist()),
                          tuple(u[0].tolist()), tuple(self.eta[0].tolist()), gname,
-                         tuple(zip(senders, w.tolist(), strict=True)), deadline_misses)
+                         dict(zip(senders, w.tolist(), strict=True)), deadline_misses)
         self.eta = observer_step(self.eta, z, sc.gamma, self.obs, sc.trigger.hold)
         self.z_held = predict(z, self.obs, sc.trigger.hold)
         self.hat = predict(self.hat, self.obs, sc.trigger.hold)

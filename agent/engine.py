@@ -192,14 +192,14 @@ class Engine:
 
     def _telemetry(self, sink: Sink, k: int, ts: int, x: Arr, u: Arr, eta: Arr, gname: str,
                    src: NDArray[np.int64], dst: NDArray[np.int64], w: Arr) -> None:
-        per: list[list[tuple[str, float]]] = [[] for _ in range(self.p)]
+        per: list[dict[str, float]] = [{} for _ in range(self.p)]
         for s, r, wi in zip(src.tolist(), dst.tolist(), w.tolist(), strict=True):
-            per[r].append((self.ids[s], wi))
+            per[r][self.ids[s]] = wi
         swarm, fids = self.sc.swarm, self.sc.follower_ids
         for i in range(self.p):
             rec = Telemetry(fids[i], k, ts, tuple(x[i].tolist()),
                             tuple(u[i, : self.m[i]].tolist()), tuple(eta[i].tolist()),
-                            gname, tuple(per[i]))
+                            gname, per[i])
             sink(key(swarm, "telemetry", fids[i]), "telemetry", ts, encode(rec))
 
     def _check_range_start(self, es: _EdgeSet, on: NDArray[np.bool_]) -> None:

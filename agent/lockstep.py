@@ -180,7 +180,7 @@ def clock_lockstep(sc: Scenario, inbox: Inbox, send: Callable[[ClockTick], None]
             if delay > 0:
                 time.sleep(delay)
         with inbox.cond:
-            seqs = tuple(sorted((a, inbox.acks[a].seq) for a in members()))
+            seqs = dict(sorted((a, inbox.acks[a].seq) for a in members()))
         send(ClockTick(k, stamp_ns(k, sc.dt_s), "update", seqs))
     inbox.wait(lambda: all(inbox.acks[a].phase in ("done", "hello") for a in live()), WAIT_S)
     send(ClockTick(sc.ticks, stamp_ns(sc.ticks, sc.dt_s), "stop"))

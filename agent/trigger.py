@@ -23,12 +23,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agent.scenario import TriggerSpec
+from agent.wire import Reason
 
 __all__ = ["NONE", "REASONS", "decide", "silence_ticks"]
 
 NONE, INITIAL, EVENT, PERIODIC, HEARTBEAT = 0, 1, 2, 3, 4
 #: reason code -> Beacon.reason
-REASONS = {INITIAL: "initial", EVENT: "event", PERIODIC: "periodic", HEARTBEAT: "heartbeat"}
+REASONS: dict[int, Reason] = {INITIAL: "initial", EVENT: "event", PERIODIC: "periodic", HEARTBEAT: "heartbeat"}
 
 
 def silence_ticks(spec: TriggerSpec, dt_s: float) -> int | None:

@@ -24,8 +24,8 @@ from agent.errors import PlantError
 from agent.plant import PlantPort
 from agent.scenario import FollowerSpec, VehicleSpec
 from agent.vehicle import TRANSITIONS, Lifecycle, wall_limit_s
-from agent.wire import Lifecycle as LifecycleRecord
-from agent.wire import VehicleEvent
+from agent.wire import EventKind, VehicleEvent
+from agent.wire import LifecycleChange as LifecycleRecord
 from bridge._mavlink_autopilot import Autopilot, Dialect
 from bridge._mavlink_control import StateMap, Vec3
 from bridge._mavlink_link import MavLink
@@ -100,7 +100,7 @@ class PlantBase:
             raise LifecycleError(f"{self.id}: not connected (use the plant as a context manager)")
         return self._link
 
-    def _emit_event(self, event: str, detail: str) -> None:
+    def _emit_event(self, event: EventKind, detail: str) -> None:
         self.port.emit(VehicleEvent(self.id, time.time_ns(), event, detail[:200]))
         (_log.warning if event in ("failsafe", "fence", "warning") else _log.info)(
             "%s: %s: %s", self.id, event, detail)

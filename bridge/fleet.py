@@ -23,8 +23,9 @@ from agent.bus import Bus
 from agent.errors import CorralError, WireError
 from agent.wire import (
     COMMAND_ACTIONS,
+    Action,
     Command,
-    Lifecycle,
+    LifecycleChange,
     Telemetry,
     VehicleEvent,
     VehicleState,
@@ -36,7 +37,7 @@ from agent.wire import (
 __all__ = ["CommandWatch", "FollowerStatus", "StatusWatch", "send_commands"]
 
 
-def send_commands(bus: Bus, swarm: str, followers: Iterable[str], action: str,
+def send_commands(bus: Bus, swarm: str, followers: Iterable[str], action: Action,
                   source: str = "operator") -> list[Command]:
     """Publish ``action`` to each follower; returns the records sent."""
     if action not in COMMAND_ACTIONS:
@@ -132,7 +133,7 @@ class StatusWatch:
             if isinstance(rec, VehicleState):
                 st.vehicle = rec
                 st.lifecycle = rec.lifecycle
-            elif isinstance(rec, Lifecycle):
+            elif isinstance(rec, LifecycleChange):
                 st.lifecycle = rec.state
             elif isinstance(rec, Telemetry):
                 st.telemetry_at, st.tick = time.monotonic(), rec.tick

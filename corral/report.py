@@ -189,7 +189,7 @@ def _weights(session: Session, series: Series) -> Figure:
         rec = msg.record
         if isinstance(rec, Telemetry) and rec.agent_id in per:
             step[rec.agent_id].add(rec.tick)
-            for sender, w in rec.weights:
+            for sender, w in rec.weights.items():
                 per[rec.agent_id].setdefault(sender, []).append(
                     (rec.tick, (rec.stamp_ns - t0) / 1e9, w))
     fig, axes = _figure(len(fids), height=1.7)

@@ -24,7 +24,6 @@ import json
 import math
 import os
 import time
-import typing
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,9 +51,7 @@ __all__ = [
 METADATA_NAME: Final = "corral"
 FORMAT_VERSION: Final = "1"
 CLOCKS: Final = ("sim", "lockstep", "realtime")
-_KIND_OF_SCHEMA: Final[dict[str, str]] = {
-    f"corral.{cls.__name__}": cls.kind for cls in typing.get_args(wire.Record)
-}
+_KIND_OF_SCHEMA: Final[dict[str, str]] = wire.KIND_OF_SCHEMA
 
 
 def corral_kind(msg: RawMessage) -> str | None:

@@ -208,7 +208,7 @@ def load_series(session: Session) -> Series:
             v[row, j] = lead[k][j].v
         stamps[row] = min(r.stamp_ns for r in recs)
         graphs.append(recs[0].graph if recs else "")
-        wkey = tuple((r.agent_id, r.weights) for r in recs)
+        wkey = tuple((r.agent_id, tuple(r.weights.items())) for r in recs)
         if wkey not in w_cache:
             w_cache[wkey] = _target(meta, recs)
         w[row] = w_cache[wkey]

@@ -358,7 +358,7 @@ def run_swarm(sc: Scenario, scenario_path: str, overrides: Sequence[str], out: P
         if isinstance(msg, ClockTick) and msg.phase == "update":
             with lock:
                 result.ticks = msg.tick + 1
-                result.broadcasts = sum(q for a, q in msg.seqs if a in followers)
+                result.broadcasts = sum(q for a, q in msg.seqs.items() if a in followers)
             bar.update(result.ticks, result.broadcasts)
 
     def on_realtime(k: str, payload: bytes) -> None:

@@ -235,7 +235,7 @@ def import_tlog(
                 s = newest.get(sysid)
                 if s is None or t_k - s.t_ns > max_age_ns:
                     continue
-                rec = Telemetry(fid_of[sysid], k, t_k, s.state, (), s.state, "flight", ())
+                rec = Telemetry(fid_of[sysid], k, t_k, s.state, (), s.state, "flight", {})
                 writer.write_record(swarm, rec)
                 records += 1
     try:

@@ -468,9 +468,9 @@ class _Checker:
     def _matches(self, tele: Telemetry, fork: FollowerCore, rec: Telemetry | None,
                  nxt: Telemetry | None) -> bool:
         if rec is not None:
-            if tele.graph != rec.graph or [s for s, _ in tele.weights] != [s for s, _ in rec.weights]:
+            if tele.graph != rec.graph or list(tele.weights) != list(rec.weights):
                 return False
-            if _maxdiff([w for _, w in tele.weights], [w for _, w in rec.weights]) > TOLERANCE:
+            if _maxdiff(list(tele.weights.values()), list(rec.weights.values())) > TOLERANCE:
                 return False
         return nxt is None or _maxdiff(fork.eta[0].tolist(), nxt.eta) <= TOLERANCE
 
@@ -573,15 +573,15 @@ class _Checker:
             self.diverge(k, "telemetry.u", _fmt(rec.u), _fmt(mine.u))
         if rec.graph != mine.graph:
             self.diverge(k, "telemetry.graph", repr(rec.graph), repr(mine.graph))
-        rs, ms = [s for s, _ in rec.weights], [s for s, _ in mine.weights]
+        rs, ms = list(rec.weights), list(mine.weights)
         if rs != ms:
             res.max_dw = math.inf
             self.diverge(k, "telemetry.weights", f"senders {rs}", f"senders {ms}")
             return
-        dw = _maxdiff([w for _, w in rec.weights], [w for _, w in mine.weights])
+        dw = _maxdiff(list(rec.weights.values()), list(mine.weights.values()))
         res.max_dw = max(res.max_dw, dw)
         if dw > TOLERANCE:
-            self.diverge(k, "telemetry.weights", repr(dict(rec.weights)), repr(dict(mine.weights)))
+            self.diverge(k, "telemetry.weights", repr(rec.weights), repr(mine.weights))
 
 
 class _Missing(Exception):

@@ -14,7 +14,7 @@ def _valid(rng: random.Random, n: int) -> list[tuple[str, bytes]]:
                tuple(rng.uniform(-5, 5) for _ in range(n)), "event")
     ls = LeaderState("L5", 4, 3, 30, tuple(rng.uniform(-5, 5) for _ in range(n)),
                      tuple(rng.uniform(-5, 5) for _ in range(n)))
-    ck = ClockTick(3, 30, "update", (("F1", 2),))
+    ck = ClockTick(3, 30, "update", {"F1": 2})
     return [("beacon/F1", encode(b)), ("leader/L5", encode(ls)), ("clock", encode(ck))]
 
 

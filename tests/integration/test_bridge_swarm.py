@@ -21,7 +21,7 @@ import pytest
 
 from agent.errors import WireError
 from agent.scenario import load_scenario
-from agent.wire import Lifecycle, Presence, VehicleState, decode_keyed
+from agent.wire import LifecycleChange, Presence, VehicleState, decode_keyed
 from bridge._mavlink_sims import sim_config
 from bridge.fleet import send_commands
 from corral.cli import main
@@ -49,7 +49,7 @@ def test_quad_swarm_with_simulators_ends_inside_the_hull(tmp_path: Path) -> None
     states: dict[str, list[str]] = {}
     vehicles: dict[str, int] = {}
     for _t, _kind, _s, rec in session.messages:
-        if isinstance(rec, Lifecycle):
+        if isinstance(rec, LifecycleChange):
             states.setdefault(rec.agent_id, []).append(rec.state)
         elif isinstance(rec, VehicleState):
             vehicles[rec.agent_id] = vehicles.get(rec.agent_id, 0) + 1
@@ -104,7 +104,7 @@ class Watch:
 
     def __init__(self) -> None:
         self.cond = threading.Condition()
-        self.lifecycle: list[Lifecycle] = []
+        self.lifecycle: list[LifecycleChange] = []
         self.vehicle: list[VehicleState] = []
 
     def on_message(self, k: str, payload: bytes) -> None:
@@ -113,7 +113,7 @@ class Watch:
         except WireError:
             return
         with self.cond:
-            if isinstance(rec, Lifecycle):
+            if isinstance(rec, LifecycleChange):
                 self.lifecycle.append(rec)
             elif isinstance(rec, VehicleState):
                 self.vehicle.append(rec)
@@ -123,7 +123,7 @@ class Watch:
         got = [r.state for r in self.lifecycle if r.agent_id == fid]
         return got[-1] if got else None
 
-    def entered(self, fid: str, state: str) -> Lifecycle | None:
+    def entered(self, fid: str, state: str) -> LifecycleChange | None:
         return next((r for r in self.lifecycle if r.agent_id == fid and r.state == state), None)
 
     def wait(self, predicate: Callable[[], bool], timeout_s: float = 60.0) -> bool:
@@ -248,5 +248,5 @@ def test_every_flying_vehicle_lands_at_the_end(drill: Drill) -> None:
         assert drill.watch.state_of(fid) == "done", fid
         assert drill.codes[fid] == 0, fid
     states = [r.state for _t, k, _s, r in drill.session.messages
-              if isinstance(r, Lifecycle) and r.agent_id == "F1"]
+              if isinstance(r, LifecycleChange) and r.agent_id == "F1"]
     assert states == ["ready", "armed", "airborne", "engaged", "holding", "landing", "done"]

@@ -24,7 +24,7 @@ import pytest
 from agent.bus import ZenohBus, ZenohOptions
 from agent.errors import WireError
 from agent.scenario import load_scenario
-from agent.wire import Lifecycle, Telemetry, decode_keyed
+from agent.wire import LifecycleChange, Telemetry, decode_keyed
 from bridge._mavlink_sims import sim_config
 from corral.cli import main
 from corral.hubs import HubRecord, find_hub
@@ -52,7 +52,7 @@ class Heard:
         except WireError:
             return
         with self.cond:
-            if isinstance(rec, Lifecycle):
+            if isinstance(rec, LifecycleChange):
                 self.states.setdefault(rec.agent_id, []).append(rec.state)
             elif isinstance(rec, Telemetry):
                 self.tick[rec.agent_id] = rec.tick
@@ -147,7 +147,7 @@ def test_fleet_finds_the_swarm_by_name_status_then_land(
     assert code == 0, err
     assert not (runtime / "corral" / "quads.json").exists()  # removed when the swarm ended
     for _t, _k, _s, rec in read_session(tmp_path / "quads" / "session.mcap").messages:
-        if isinstance(rec, Lifecycle) and rec.state == "landing":
+        if isinstance(rec, LifecycleChange) and rec.state == "landing":
             assert "operator land" in rec.reason
 
 
@@ -214,7 +214,7 @@ def test_a_vehicle_lost_mid_flight_loses_one_follower_not_the_swarm(
     for _t, _k, _s, rec in session.messages:
         if isinstance(rec, Telemetry):
             last[rec.agent_id] = max(last.get(rec.agent_id, -1), rec.tick)
-        elif isinstance(rec, Lifecycle):
+        elif isinstance(rec, LifecycleChange):
             states.setdefault(rec.agent_id, []).append(rec.state)
     for fid in ("F1", "F2", "F4"):
         assert last[fid] == sc.ticks - 1, (fid, last[fid])

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from agent.wire import encode
 from corral.cli import main
 from corral.session import read_session
 from tests.conftest import PAPER
@@ -17,8 +18,7 @@ def _records(path: Path) -> dict[str, list[dict]]:
     out: dict[str, list[dict]] = {}
     for topic, kind, _t, rec in read_session(path).messages:
         if kind in ("beacon", "telemetry", "leader", "topology"):
-            obj = json.loads(json.dumps(rec.to_obj() if hasattr(rec, "to_obj") else
-                                        {k: getattr(rec, k) for k in rec.__slots__}))
+            obj = json.loads(encode(rec))
             out.setdefault(topic, []).append(obj)
     return out
 

@@ -223,8 +223,8 @@ def test_mailbox_counts_a_decoder_bug_as_a_rejection() -> None:
 
 def test_mailbox_of_kind_without_id_keys_by_topic() -> None:
     box = Mailbox(ClockTick)
-    box.on_message("corral/s/clock", encode(ClockTick(3, 30)))
-    assert box.latest() == {"corral/s/clock": ClockTick(3, 30)}
+    box.on_message("corral/s/clock", encode(ClockTick(3, 30, "update")))
+    assert box.latest() == {"corral/s/clock": ClockTick(3, 30, "update")}
 
 
 def test_mailbox_on_a_bus_subscription() -> None:

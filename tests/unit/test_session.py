@@ -30,10 +30,10 @@ RECORDS: tuple[wire.Record, ...] = (
     LeaderState(agent_id="L1", seq=7, tick=7, stamp_ns=140_000_000, v=(1.0, 2.0, 0.5),
                 position=(1.0, 2.0)),
     Telemetry(agent_id="F2", tick=7, stamp_ns=140_000_000, x=(1.0, 2.0, 3.0), u=(0.25,),
-              eta=(0.9, 1.9, 2.9), graph="g", weights=(("F1", 1.0), ("L1", 0.5)),
+              eta=(0.9, 1.9, 2.9), graph="g", weights={"F1": 1.0, "L1": 0.5},
               deadline_misses=2),
     TopologyEvent(tick=7, stamp_ns=140_000_000, graph="ring"),
-    ClockTick(tick=8, stamp_ns=160_000_000, phase="update", seqs=(("F1", 3), ("F2", 0))),
+    ClockTick(tick=8, stamp_ns=160_000_000, phase="update", seqs={"F1": 3, "F2": 0}),
     Ack(agent_id="F2", tick=8, seq=0, phase="trigger", stamp_ns=160_000_000, deadline_misses=1),
 )
 
@@ -43,7 +43,7 @@ def _many(path: Path, n: int, chunk_size: int = 2048) -> list[wire.Record]:
     with SessionWriter(path, metadata=META, chunk_size=chunk_size) as out:
         for k in range(n):
             rec = Telemetry(agent_id="F1", tick=k, stamp_ns=k * 20_000_000, x=(k, 1.0, 2.0),
-                            u=(0.0,), eta=(k, 0.0, 0.0), graph="g", weights=(("L1", 1.0),))
+                            u=(0.0,), eta=(k, 0.0, 0.0), graph="g", weights={"L1": 1.0})
             out.write_record("s1", rec)
             written.append(rec)
     return written

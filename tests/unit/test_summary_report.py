@@ -91,7 +91,7 @@ def make_session(
                     continue
                 out.write_record("demo", Telemetry(
                     agent_id=name, tick=k, stamp_ns=stamp, x=(*x[i], *[0.5] * extra_x), u=(0.1 * i, -0.1),
-                    eta=tuple(eta[i]), graph=graph, weights=tuple(WEIGHTS[name].items()),
+                    eta=tuple(eta[i]), graph=graph, weights=dict(WEIGHTS[name]),
                 ))
                 if k in EVENT_TICKS[name]:
                     out.write_record("demo", Beacon(

@@ -7,10 +7,14 @@ import math
 import struct
 from typing import Any
 
+import foxglove
+import msgspec
+import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from agent import wire
 from agent.errors import WireError
 from agent.wire import (
     ACK_PHASES,
@@ -27,7 +31,7 @@ from agent.wire import (
     Command,
     Dims,
     LeaderState,
-    Lifecycle,
+    LifecycleChange,
     Presence,
     Record,
     Telemetry,
@@ -52,12 +56,12 @@ beacons = st.builds(Beacon, agent_id=ids, seq=u63, tick=u63, stamp_ns=u63, eta=v
 leaders = st.builds(LeaderState, agent_id=ids, seq=u63, tick=u63, stamp_ns=u63, v=vectors,
                     position=vectors)
 weights = st.dictionaries(ids, st.floats(min_value=0.0, allow_nan=False, allow_infinity=False),
-                          max_size=8).map(lambda d: tuple(d.items()))
+                          max_size=8)
 telemetries = st.builds(Telemetry, agent_id=ids, tick=u63, stamp_ns=u63, x=vectors, u=vectors,
                         eta=vectors, graph=graph_names, weights=weights, deadline_misses=u63)
 topologies = st.builds(TopologyEvent, tick=u63, stamp_ns=u63, graph=graph_names)
 clock_ticks = st.builds(ClockTick, tick=u63, stamp_ns=u63, phase=st.sampled_from(CLOCK_PHASES),
-                        seqs=st.dictionaries(ids, u63, max_size=8).map(lambda d: tuple(d.items())))
+                        seqs=st.dictionaries(ids, u63, max_size=8))
 acks = st.builds(Ack, agent_id=ids, tick=u63, seq=u63, phase=st.sampled_from(ACK_PHASES),
                  stamp_ns=u63, deadline_misses=u63)
 presences = st.builds(Presence, agent_id=ids, alive=st.booleans(), stamp_ns=u63)
@@ -72,7 +76,7 @@ vehicles = st.builds(VehicleState, agent_id=ids, stamp_ns=u63,
                      battery_pct=st.integers(min_value=-1, max_value=100),
                      link_quality=st.floats(min_value=0.0, max_value=1.0),
                      telemetry_age_s=st.floats(min_value=0.0, allow_infinity=False))
-lifecycles = st.builds(Lifecycle, agent_id=ids, stamp_ns=u63,
+lifecycles = st.builds(LifecycleChange, agent_id=ids, stamp_ns=u63,
                        state=st.sampled_from(LIFECYCLE_STATES),
                        previous=st.sampled_from(LIFECYCLE_STATES), reason=st.text(max_size=200))
 events = st.builds(VehicleEvent, agent_id=ids, stamp_ns=u63, event=st.sampled_from(VEHICLE_EVENTS),
@@ -85,7 +89,7 @@ records = st.one_of(beacons, leaders, telemetries, topologies, clock_ticks, acks
 
 def test_the_strategies_cover_every_record_type() -> None:
     assert set(Record.__args__) == {Beacon, LeaderState, Telemetry, TopologyEvent,  # type: ignore[attr-defined]
-                                    ClockTick, Ack, Presence, VehicleState, Lifecycle,
+                                    ClockTick, Ack, Presence, VehicleState, LifecycleChange,
                                     VehicleEvent, Command}
 
 
@@ -95,11 +99,13 @@ def bits(value: Any) -> Any:
         return struct.pack("<d", value)
     if isinstance(value, tuple | list):
         return tuple(bits(v) for v in value)
+    if isinstance(value, dict):  # in order
+        return tuple((k, bits(v)) for k, v in value.items())
     return value
 
 
 def fields(rec: Record) -> tuple[Any, ...]:
-    return tuple(bits(getattr(rec, name)) for name in rec.__dataclass_fields__)
+    return tuple(bits(getattr(rec, name)) for name in rec.__struct_fields__)
 
 
 def beacon_obj(**changes: Any) -> dict[str, Any]:
@@ -127,8 +133,10 @@ def test_every_record_round_trips_exactly(rec: Record) -> None:
 
 @given(records)
 def test_encoding_is_canonical_compact_json(rec: Record) -> None:
+    """No whitespace, fields in order, floats in msgspec's shortest form (``1e16`` where
+    json.dumps writes ``1e+16``; both are JSON and read back the same)."""
     payload = encode(rec)
-    assert payload == json.dumps(json.loads(payload), separators=(",", ":")).encode()
+    assert payload == msgspec.json.encode(json.loads(payload))
 
 
 @given(beacons)
@@ -199,7 +207,7 @@ def test_non_finite_constants_are_rejected(constant: str, field: str) -> None:
 
 def test_overflowing_float_literal_is_rejected() -> None:
     payload = raw(beacon_obj()).replace(b'"eta": [', b'"eta": [1e400, ')
-    with pytest.raises(WireError, match="non-finite"):
+    with pytest.raises(WireError, match=r"eta\[0\]: number out of range"):
         decode("beacon", payload)
 
 
@@ -210,7 +218,7 @@ def test_integer_too_large_for_a_float_is_rejected() -> None:
 
 
 def test_non_finite_weight_is_rejected() -> None:
-    tel = Telemetry("F1", 1, 2, (0.0,), (0.0,), (0.0,), "g", (("L1", 0.5),))
+    tel = Telemetry("F1", 1, 2, (0.0,), (0.0,), (0.0,), "g", {"L1": 0.5})
     payload = encode(tel).replace(b'"L1":0.5', b'"L1":NaN')
     with pytest.raises(WireError, match="non-finite"):
         decode("telemetry", payload)
@@ -220,9 +228,9 @@ def test_non_finite_weight_is_rejected() -> None:
     ("beacon", Beacon("F1", 0, 0, 0, (1.0, 2.0), (0.0,) * 3, "initial"), Dims(eta=3)),
     ("beacon", Beacon("F1", 0, 0, 0, (1.0, 2.0), (0.0,) * 3, "initial"), Dims(position=2)),
     ("leader", LeaderState("L1", 0, 0, 0, (1.0,), (0.0,) * 3), Dims(eta=2)),
-    ("telemetry", Telemetry("F1", 0, 0, (0.0,) * 4, (0.0,), (0.0,) * 2, "g", ()), Dims(x=3)),
-    ("telemetry", Telemetry("F1", 0, 0, (0.0,) * 4, (0.0,), (0.0,) * 2, "g", ()), Dims(u=2)),
-    ("telemetry", Telemetry("F1", 0, 0, (0.0,) * 4, (0.0,), (0.0,) * 2, "g", ()), Dims(eta=1)),
+    ("telemetry", Telemetry("F1", 0, 0, (0.0,) * 4, (0.0,), (0.0,) * 2, "g", {}), Dims(x=3)),
+    ("telemetry", Telemetry("F1", 0, 0, (0.0,) * 4, (0.0,), (0.0,) * 2, "g", {}), Dims(u=2)),
+    ("telemetry", Telemetry("F1", 0, 0, (0.0,) * 4, (0.0,), (0.0,) * 2, "g", {}), Dims(eta=1)),
 ], ids=["beacon-eta", "beacon-position", "leader-v", "telemetry-x", "telemetry-u",
         "telemetry-eta"])
 def test_wrong_dimension_is_rejected(kind: str, rec: Record, dims: Dims) -> None:
@@ -263,7 +271,7 @@ def test_agent_id_with_trailing_newline_is_rejected() -> None:
 
 @pytest.mark.parametrize("weights", [[["L1", 0.5]], {"L1": -0.5}, {"1L": 0.5}, {"L1": "0.5"}])
 def test_bad_telemetry_weights_are_rejected(weights: Any) -> None:
-    obj = json.loads(encode(Telemetry("F1", 0, 0, (0.0,), (0.0,), (0.0,), "g", ())))
+    obj = json.loads(encode(Telemetry("F1", 0, 0, (0.0,), (0.0,), (0.0,), "g", {})))
     obj["weights"] = weights
     with pytest.raises(WireError, match="weight"):
         decode("telemetry", raw(obj))
@@ -274,7 +282,7 @@ def test_bad_telemetry_weights_are_rejected(weights: Any) -> None:
     ("phase", "pause"), ("phase", None),
 ])
 def test_bad_clock_tick_is_rejected(field: str, value: Any) -> None:
-    obj = json.loads(encode(ClockTick(1, 2)))
+    obj = json.loads(encode(ClockTick(1, 2, "update")))
     obj[field] = value
     with pytest.raises(WireError, match=field):
         decode("clock", raw(obj))
@@ -309,3 +317,132 @@ def test_floats_survive_at_the_extremes() -> None:
     extremes = (5e-324, -5e-324, 1.7976931348623157e308, -0.0, 0.1, 1 / 3, math.pi)
     rec = Beacon("F1", 0, 0, 0, extremes, (), "periodic")
     assert fields(decode("beacon", encode(rec))) == fields(rec)
+
+
+# ------------------------------------------------------------------ what a type cannot say
+
+
+@pytest.mark.parametrize(("rec", "field"), [
+    (Beacon("F1", 0, 0, 0, (1.0, math.inf), (), "event"), "eta"),
+    (Telemetry("F1", 0, 0, (0.0,), (0.0,), (0.0,), "g", {"L1": math.nan}), "weights"),
+    (VehicleState("F1", 0, 1, "px4", "", "ready", "", False, (0.0,) * 3, (0.0,) * 3,
+                  (0.0,) * 3, battery_v=-math.inf), "battery_v"),
+], ids=["vector", "mapping", "scalar"])
+def test_non_finite_values_are_not_encoded(rec: Record, field: str) -> None:
+    with pytest.raises(WireError, match=f"{field}: a NaN or infinity"):
+        encode(rec)
+
+
+def test_null_in_text_is_not_taken_for_a_non_finite_value() -> None:
+    rec = VehicleEvent("F1", 0, "statustext", 'null: "null",null')
+    assert decode("event", encode(rec)) == rec
+
+
+@pytest.mark.parametrize(("kind", "rec", "field", "value", "path"), [
+    ("telemetry", Telemetry("F1", 0, 0, (0.0,), (0.0,), (0.0,), "g", {}), "weights",
+     {"F2": 1.0, "L1": -0.5}, "weights.L1"),
+    ("telemetry", Telemetry("F1", 0, 0, (0.0,), (0.0,), (0.0,), "g", {}), "weights",
+     {"F2": 1.0, "L1": 1e999}, "weights.L1"),
+    ("telemetry", Telemetry("F1", 0, 0, (0.0,), (0.0,), (0.0,), "g", {}), "weights",
+     {"F2": 1.0, "1L": 0.5}, "weights key '1L'"),
+    ("clock", ClockTick(1, 2, "update"), "seqs", {"F1": 1, "F2": -1}, "seqs.F2"),
+    ("beacon", Beacon("F1", 0, 0, 0, (), (), "event"), "eta", [0.5, "x"], r"eta\[1\]"),
+], ids=["negative-weight", "overflowing-weight", "bad-sender", "negative-seq", "vector-entry"])
+def test_error_names_the_entry(kind: str, rec: Record, field: str, value: Any, path: str) -> None:
+    obj = json.loads(encode(rec))
+    obj[field] = value
+    with pytest.raises(WireError, match=f"^{path}: "):
+        decode(kind, raw(obj).replace(b"Infinity", b"1e999"))
+
+
+@pytest.mark.parametrize(("field", "value"), [
+    ("sysid", 256), ("sysid", -1), ("battery_pct", 101), ("battery_pct", -2),
+    ("link_quality", 1.5), ("link_quality", -0.1), ("telemetry_age_s", -1.0),
+    ("lifecycle", "flying"), ("position_ned_m", [0.0, 0.0]), ("attitude_rad", [0.0] * 4),
+    ("autopilot", "a" * 33), ("uid", "0" * 65), ("armed", 1),
+])
+def test_bad_vehicle_state_is_rejected(field: str, value: Any) -> None:
+    obj = json.loads(encode(VehicleState("F1", 0, 1, "px4", "", "ready", "", False, (0.0,) * 3,
+                                         (0.0,) * 3, (0.0,) * 3)))
+    obj[field] = value
+    with pytest.raises(WireError, match=f"^{field}: "):
+        decode("vehicle", raw(obj))
+
+
+def test_decoding_takes_the_stdlib_json_of_earlier_corral_versions() -> None:
+    """Recorded before msgspec: spaces, ``schema`` last, non-ASCII escaped, exponents
+    with a sign (tests/integration/test_recorded_sessions.py reads whole sessions)."""
+    obj = {"agent_id": "F1", "stamp_ns": 5, "event": "statustext", "detail": "caf\u00e9 1e+16",
+           "schema": 1}
+    assert decode("event", json.dumps(obj).encode()) == VehicleEvent("F1", 5, "statustext",
+                                                                     "caf\u00e9 1e+16")
+    assert decode("beacon", raw(beacon_obj(eta=[1e16, 1e-07]))).eta == (1e16, 1e-7)
+
+
+# ------------------------------------------------------------------ JSON Schemas
+
+KINDS = {t.kind: t for t in Record.__args__}  # type: ignore[attr-defined]
+
+
+def _foxglove_reads(schema: dict[str, Any], where: str) -> None:
+    """The rules of Foxglove's JSON Schema reader (foxglove/studio,
+    packages/mcap-support/src/parseJsonSchema.ts): an object with properties, each
+    field of a type it maps to a datatype, each array's items of one too."""
+    assert schema["type"] == "object" and isinstance(schema["properties"], dict), where
+    for name, field in schema["properties"].items():
+        t = field.get("type")
+        assert t in ("boolean", "string", "number", "integer", "object", "array"), f"{where}.{name}"
+        assert "contentEncoding" not in field, f"{where}.{name}"
+        if t == "object":
+            _foxglove_reads(field, f"{where}.{name}")
+        elif t == "array":
+            assert field["items"].get("type") in ("boolean", "string", "number", "integer"), name
+
+
+@pytest.mark.parametrize("kind", sorted(KINDS))
+def test_json_schema_is_self_contained_and_named_as_before(kind: str) -> None:
+    schema = wire.json_schema(kind)
+    assert schema["$schema"] == "https://json-schema.org/draft/2020-12/schema"
+    title = "corral.Lifecycle" if kind == "lifecycle" else f"corral.{KINDS[kind].__name__}"
+    assert schema["title"] == title and wire.KIND_OF_SCHEMA[title] == kind
+    assert "$ref" not in json.dumps(schema) and "$defs" not in schema
+    assert list(schema["properties"]) == ["schema", *KINDS[kind].__struct_fields__]
+    assert schema["properties"]["schema"] == {"enum": [SCHEMA_VERSION], "type": "integer"}
+    _foxglove_reads(schema, schema["title"])
+
+
+def test_json_schema_enums_are_the_vocabulary() -> None:
+    props = {k: wire.json_schema(k)["properties"] for k in KINDS}
+    assert set(props["beacon"]["reason"]["enum"]) == set(TRIGGER_REASONS)
+    assert set(props["clock"]["phase"]["enum"]) == set(CLOCK_PHASES)
+    assert set(props["ack"]["phase"]["enum"]) == set(ACK_PHASES)
+    assert set(props["vehicle"]["lifecycle"]["enum"]) == set(LIFECYCLE_STATES)
+    assert set(props["lifecycle"]["previous"]["enum"]) == set(LIFECYCLE_STATES)
+    assert set(props["event"]["event"]["enum"]) == set(VEHICLE_EVENTS)
+    assert set(props["cmd"]["action"]["enum"]) == set(COMMAND_ACTIONS)
+    assert props["telemetry"]["weights"]["additionalProperties"]["minimum"] == 0
+    assert props["vehicle"]["sysid"]["maximum"] == 255
+
+
+def test_foxglove_sdk_takes_every_json_schema() -> None:
+    for kind in sorted(KINDS):
+        schema = wire.json_schema(kind)
+        channel = foxglove.Channel(f"/test_wire/{kind}", schema=schema)
+        try:
+            assert channel.schema_name() == schema["title"]
+            assert channel.message_encoding == "json"
+        finally:
+            channel.close()
+
+
+@given(records)
+def test_every_record_fits_its_schema(rec: Record) -> None:
+    schema, obj = wire.json_schema(rec.kind), json.loads(encode(rec))
+    assert list(obj) == list(schema["properties"])
+    assert set(schema["required"]) <= set(obj)
+
+
+def test_numpy_floats_encode_as_floats() -> None:
+    rec = Beacon("F1", 0, 0, 0, (np.float64(1.5), np.float64(-0.0)), (), "event")
+    assert fields(decode("beacon", encode(rec))) == fields(Beacon("F1", 0, 0, 0, (1.5, -0.0), (),
+                                                                  "event"))
