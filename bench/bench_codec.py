@@ -9,7 +9,8 @@ Each codec decodes one sample payload per kind into its own record, then the med
 7 repeats of ``N`` calls times one ``encode`` of that record and one validated
 ``decode`` of its bytes (with the scenario's :class:`~agent.wire.Dims` where a receiver
 passes them). A check at start-up asserts that both codecs read the same JSON from each
-other's bytes and give back exactly the record they encoded. ``json.loads`` is the
+other's bytes and give back exactly the record they encoded, and that they accept and
+reject the same payloads (each sample with a field missing or given a wrong value). ``json.loads`` is the
 standard library's parsing alone, for scale.
 """
 
@@ -27,7 +28,7 @@ import timeit
 from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
-from typing import Any
+from typing import Any, Final
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -86,6 +87,33 @@ def baseline(rev: str) -> ModuleType:
     return mod
 
 
+#: a wrong value of every JSON type and of the bounds the records declare
+_PROBES: Final = (None, True, 0, -1, 1.5, 2**63, "", "F1\n", "a" * 201, [], ["a"], [1.0] * 3,
+                  {}, {"F1": -1.0}, {"1F": 1}, "update", 256, 101, -2)
+
+
+def same_verdicts(codecs: dict[str, ModuleType]) -> int:
+    """Each codec accepts exactly the payloads the other does: each sample with a field
+    missing or set to each probe value. Returns the number of payloads compared."""
+    n = 0
+    for kind, (obj, dims) in samples().items():
+        base = {**obj, "schema": 1}
+        for field in base:
+            variants = [{k: v for k, v in base.items() if k != field}]
+            variants += [{**base, field: v} for v in _PROBES]
+            for v in variants:
+                payload, verdicts = json.dumps(v).encode(), []
+                for mod in codecs.values():
+                    try:
+                        mod.decode(kind, payload, mod.Dims(**dims) if dims else None)
+                        verdicts.append(True)
+                    except mod.WireError:
+                        verdicts.append(False)
+                assert len(set(verdicts)) == 1, f"{kind}: {payload!r}: {verdicts}"
+                n += 1
+    return n
+
+
 def per_op_us(fn: Callable[[], object], number: int, repeat: int = 7) -> float:
     return statistics.median(timeit.repeat(fn, number=number, repeat=repeat)) / number * 1e6
 
@@ -96,6 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--number", type=int, default=5_000, metavar="N")
     args = ap.parse_args(argv)
     codecs = {"msgspec": wire, "stdlib": baseline(args.baseline)}
+    compared = same_verdicts(codecs)
     rows = []
     for kind, (obj, dims) in samples().items():
         src = json.dumps({**obj, "schema": 1}).encode()
@@ -118,7 +147,8 @@ def main(argv: list[str] | None = None) -> int:
         rows.append((kind, cells, loads))
 
     print(f"Python {sys.version.split()[0]}, msgspec {msgspec.__version__}; baseline: "
-          f"agent/wire.py at {args.baseline}; median of 7 x {args.number} calls, µs")
+          f"agent/wire.py at {args.baseline}; median of 7 x {args.number} calls, µs; the "
+          f"same verdict on {compared} altered payloads")
     print("| kind | bytes (msgspec / stdlib) | encode: msgspec / stdlib | validated decode: "
           "msgspec / stdlib | round trip speed-up | json.loads alone |")
     print("|---|---|---|---|---|---|")
