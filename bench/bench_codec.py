@@ -1,17 +1,17 @@
 """Encode and validated decode of every wire record kind: ``agent.wire`` (msgspec)
 against the codec it replaced, measured in the same run.
 
-Run: ``.venv/bin/python -m bench.bench_codec [--baseline REV] [--number N]``. The
-baseline is ``agent/wire.py`` at git revision ``REV`` (default df04115, the last with the
-standard library's ``json`` and hand-written validation), read with ``git show`` and
+Run: ``.venv/bin/python -m bench.bench_codec [--baseline REV] [--number N] [--repeat R]``.
+The baseline is ``agent/wire.py`` at git revision ``REV`` (default df04115, the last with
+the standard library's ``json`` and hand-written validation), read with ``git show`` and
 loaded beside the current module (it imports only ``agent.errors`` and ``agent.vehicle``).
-Each codec decodes one sample payload per kind into its own record, then the median over
-7 repeats of ``N`` calls times one ``encode`` of that record and one validated
-``decode`` of its bytes (with the scenario's :class:`~agent.wire.Dims` where a receiver
-passes them). A check at start-up asserts that both codecs read the same JSON from each
-other's bytes and give back exactly the record they encoded, and that they accept and
-reject the same payloads (each sample with a field missing or given a wrong value). ``json.loads`` is the
-standard library's parsing alone, for scale.
+Each codec decodes one sample payload per kind into its own record; then ``R`` repeats of
+``N`` calls, the codecs taking turns, time one ``encode`` of that record and one
+validated ``decode`` of its bytes (with the scenario's :class:`~agent.wire.Dims` where a
+receiver passes them). ``json.loads`` is the standard library's parsing alone, for scale.
+Checked first: both codecs read the same JSON from each other's bytes and give back
+exactly the record they encoded, and they accept and reject the same payloads (each
+sample with a field missing or given a wrong value).
 """
 
 from __future__ import annotations
@@ -114,21 +114,29 @@ def same_verdicts(codecs: dict[str, ModuleType]) -> int:
     return n
 
 
-def per_op_us(fn: Callable[[], object], number: int, repeat: int = 7) -> float:
-    return statistics.median(timeit.repeat(fn, number=number, repeat=repeat)) / number * 1e6
+def interleaved_us(fns: dict[str, Callable[[], object]], number: int,
+                   repeat: int) -> dict[str, list[float]]:
+    """µs per call of each function, ``repeat`` times, the functions taking turns in each
+    repeat so that a busy machine slows them alike."""
+    out: dict[str, list[float]] = {name: [] for name in fns}
+    for _ in range(repeat):
+        for name, fn in fns.items():
+            out[name].append(timeit.timeit(fn, number=number) / number * 1e6)
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--baseline", default="df04115", metavar="REV")
-    ap.add_argument("--number", type=int, default=5_000, metavar="N")
+    ap.add_argument("--number", type=int, default=2_000, metavar="N")
+    ap.add_argument("--repeat", type=int, default=15, metavar="R")
     args = ap.parse_args(argv)
     codecs = {"msgspec": wire, "stdlib": baseline(args.baseline)}
     compared = same_verdicts(codecs)
     rows = []
     for kind, (obj, dims) in samples().items():
         src = json.dumps({**obj, "schema": 1}).encode()
-        cells: dict[str, tuple[int, float, float]] = {}
+        fns: dict[str, Callable[[], object]] = {}
         payloads = {}
         for name, mod in codecs.items():
             d = mod.Dims(**dims) if dims else None
@@ -136,26 +144,33 @@ def main(argv: list[str] | None = None) -> int:
             payload = mod.encode(rec)
             assert mod.decode(kind, payload, d) == rec, f"{name}: {kind} changed"
             payloads[name] = payload
-            enc = per_op_us(lambda mod=mod, rec=rec: mod.encode(rec), args.number)
-            dec = per_op_us(lambda mod=mod, k=kind, p=payload, d=d: mod.decode(k, p, d), args.number)
-            cells[name] = (len(payload), enc, dec)
+            fns[f"{name} encode"] = lambda mod=mod, rec=rec: mod.encode(rec)
+            fns[f"{name} decode"] = lambda mod=mod, k=kind, p=payload, d=d: mod.decode(k, p, d)
+        fns["json.loads"] = lambda p=payloads["stdlib"]: json.loads(p)
         assert json.loads(payloads["msgspec"]) == json.loads(payloads["stdlib"]), kind
         for name, mod in codecs.items():  # each reads the other's bytes as its own
             other = payloads["stdlib" if name == "msgspec" else "msgspec"]
             assert mod.encode(mod.decode(kind, other)) == payloads[name], f"{name}: {kind}"
-        loads = per_op_us(lambda p=payloads["stdlib"]: json.loads(p), args.number)
-        rows.append((kind, cells, loads))
+        times = interleaved_us(fns, args.number, args.repeat)
+        rows.append((kind, {n: len(p) for n, p in payloads.items()}, times))
 
     print(f"Python {sys.version.split()[0]}, msgspec {msgspec.__version__}; baseline: "
-          f"agent/wire.py at {args.baseline}; median of 7 x {args.number} calls, µs; the "
-          f"same verdict on {compared} altered payloads")
-    print("| kind | bytes (msgspec / stdlib) | encode: msgspec / stdlib | validated decode: "
-          "msgspec / stdlib | round trip speed-up | json.loads alone |")
-    print("|---|---|---|---|---|---|")
-    for kind, c, loads in rows:
-        (nb, ne, nd), (ob, oe, od) = c["msgspec"], c["stdlib"]
-        print(f"| {kind} | {nb} / {ob} | {ne:.2f} / {oe:.2f} | {nd:.2f} / {od:.2f} | "
-              f"{(oe + od) / (ne + nd):.1f}× | {loads:.2f} |")
+          f"agent/wire.py at {args.baseline}; µs per call, median (and best) of "
+          f"{args.repeat} x {args.number} calls, the codecs taking turns; the same verdict "
+          f"on {compared} altered payloads")
+    print("| kind | bytes | encode: msgspec / stdlib | validated decode: msgspec / stdlib | "
+          "round trip: msgspec / stdlib | speed-up | json.loads alone |")
+    print("|---|---|---|---|---|---|---|")
+    for kind, size, t in rows:
+        med = {n: statistics.median(v) for n, v in t.items()}
+        trip = {c: [e + d for e, d in zip(t[f"{c} encode"], t[f"{c} decode"], strict=True)]
+                for c in codecs}
+        new, old = statistics.median(trip["msgspec"]), statistics.median(trip["stdlib"])
+        print(f"| {kind} | {size['msgspec']} | {med['msgspec encode']:.2f} / "
+              f"{med['stdlib encode']:.2f} | {med['msgspec decode']:.2f} / "
+              f"{med['stdlib decode']:.2f} | {new:.2f} ({min(trip['msgspec']):.2f}) / "
+              f"{old:.2f} ({min(trip['stdlib']):.2f}) | {old / new:.1f}× | "
+              f"{med['json.loads']:.2f} |")
     return 0
 
 
