@@ -54,8 +54,10 @@ def test_every_kind_is_in_the_recorded_sessions() -> None:
 
 @pytest.mark.parametrize("name", SESSIONS)
 def test_summary_is_what_it_was(name: str) -> None:
+    """Every figure the summary gave then, unchanged (later versions add figures)."""
     expected = json.loads((DATA / "summaries.json").read_text())[name]
-    assert json.loads(summary_json(summarize(DATA / name))) == expected
+    got = json.loads(summary_json(summarize(DATA / name)))
+    assert {k: got.get(k) for k in expected} == expected
 
 
 @pytest.mark.parametrize("name", ("paper-sim.mcap", "paper-lockstep.mcap", "quad-realtime.mcap"))
