@@ -3,11 +3,12 @@
 ``python -m bridge._mavlink_sims SCENARIO --port F1=5761 ... [--speedup X]`` runs a
 :class:`sim_plant.vehicle_sim.Fleet` (the same simulator as ``corral vehicle-sim``), one
 vehicle per follower named, each on its own TCP port on 127.0.0.1 with sysid = its rank
-(1, 2, ...), and each shaped after its follower: its home is the follower's ``x0`` position
-in the swarm frame (``vehicle.origin`` + north/east; frame "local": the origin itself) and
-its velocity-loop time constant is the follower's model's (``A[v, v] = -1/tau``). Prints
-one line per vehicle, then runs until SIGINT or SIGTERM (exit 0); bad input: one line
-``error: ...`` and exit 2.
+(1, 2, ...), and each placed after its follower: its home is the follower's ``x0`` position
+in the swarm frame (``vehicle.origin`` + north/east; frame "local": the origin itself).
+Each vehicle responds as its personality's real autopilot does (the fitted tracking model,
+:mod:`sim_plant._tracking`); ``--tracking ideal`` gives instead the follower's own model
+(a first-order lag with ``A[v, v] = -1/tau``). Prints one line per vehicle, then runs
+until SIGINT or SIGTERM (exit 0); bad input: one line ``error: ...`` and exit 2.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ HOME_ALT_M = 584.0  # CMAC, ArduPilot SITL's default home altitude
 
 
 def sim_config(spec: FollowerSpec, sysid: int, port: int, speedup: float, ekf_delay_s: float,
-               personality: str) -> SimConfig:
+               personality: str, tracking: str | None = None) -> SimConfig:
     """The simulator of one follower's vehicle (see the module docstring)."""
     vehicle = spec.vehicle
     if vehicle is None:
@@ -53,7 +54,8 @@ def sim_config(spec: FollowerSpec, sysid: int, port: int, speedup: float, ekf_de
             tau = min(max(-1.0 / a, 0.05), 5.0)
     return SimConfig(sysid=sysid, listen=(Endpoint("tcp", "127.0.0.1", port),), speedup=speedup,
                      home=Geo(lat, lon, HOME_ALT_M), ekf_delay_s=ekf_delay_s,
-                     personality=personality, model=MultirotorParams(tau_xy_s=tau))
+                     personality=personality, model=MultirotorParams(tau_xy_s=tau),
+                     tracking=tracking, push=())
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -64,6 +66,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--speedup", type=float, default=1.0)
     p.add_argument("--ekf-delay", type=float, default=2.0)
     p.add_argument("--personality", choices=("arducopter", "px4"), default="arducopter")
+    p.add_argument("--tracking", choices=("ideal", "arducopter", "px4-sih"),
+                   help="default: the personality's fitted model")
     ns = p.parse_args(argv)
     try:
         sc = load_scenario(ns.scenario, ns.set)
@@ -75,7 +79,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise CorralError(f"--port {item!r}: expected FOLLOWER=PORT")
             sysid = sc.follower_ids.index(fid) + 1
             configs.append(sim_config(spec, sysid, int(port_text), ns.speedup, ns.ekf_delay,
-                                      ns.personality))
+                                      ns.personality, ns.tracking))
         stop = threading.Event()
         for s in (signal.SIGINT, signal.SIGTERM):
             signal.signal(s, lambda *_: stop.set())

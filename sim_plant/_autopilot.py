@@ -1,12 +1,23 @@
-"""The simulated flight controller: modes, arming, guidance, failsafes, land detection.
+"""The simulated flight controller: boot, modes, arming, failsafes, land detection, and
+what it says (STATUSTEXT) and reports (HEARTBEAT ``base_mode`` / ``system_status``).
 
 It sits between MAVLink and :class:`~sim_plant.multirotor.Multirotor`: each
-:meth:`Autopilot.tick` turns the current mode and targets into a velocity or
-acceleration command for the model, then steps it. Everything is in simulated time.
-Positions are local NED metres from home (the EKF origin); altitude is ``-z``.
+:meth:`Autopilot.tick` runs the boot schedule and the failsafes, turns the current mode
+and targets into a command for the model (:class:`~sim_plant._guidance.Guidance`, the layer
+below), steps it, and watches for touchdown. Everything is in simulated time.
 
-Behaviour follows ArduCopter (or PX4, by :class:`Personality`) where the tests or a
-bridge can see it; docs/vehicle-sim.md lists the simplifications.
+Behaviour follows ArduCopter 4.7 SITL or PX4 SITL with the SIH quad, by
+:class:`Personality`, as measured (``../shared/autopilot-reference/``); docs/vehicle-sim.md
+tabulates what is modelled and what is not. In particular:
+
+* ArduCopter: a mode set while booting is accepted and reverted at "ArduPilot Ready";
+  arming is refused with the phase's texts until the EKF has a position; LAND keeps the
+  GUIDED flag in ``base_mode`` and disarms 2 s after touchdown.
+* PX4: when offboard setpoints stop for COM_OF_LOSS_T it fails safe by COM_OBL_RC_ACT;
+  without RC (always, here) the Position/Altitude/Manual choices descend in place at
+  0.65 m/s while reporting that mode and CRITICAL, land, disarm COM_DISARM_LAND after the
+  land detector, and then report OFFBOARD (the mode asked for) while disarmed. AUTO.LAND
+  disarms the same way and then reports AUTO.LOITER.
 
 Threading: owned by the simulator's loop thread; nothing here locks.
 """
@@ -15,23 +26,22 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 from enum import Enum
 from typing import Final
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from sim_plant._boot import Boot, Phase
+from sim_plant._guidance import Guidance, PositionTarget, Sub
 from sim_plant._params import ParamTable
 from sim_plant._personality import (
     PX4_AUTO_LOITER,
     PX4_AUTO_TAKEOFF,
-    PX4_POSCTL,
     Behaviour,
-    Limits,
     ModeSpec,
     Personality,
 )
-from sim_plant.mavlink_vocabulary import copter_mode
+from sim_plant.mavlink_vocabulary import copter_mode, px4_mode
 from sim_plant.multirotor import Multirotor, MultirotorState, Vec3
 
 __all__ = ["Autopilot", "PositionTarget", "SetpointOutcome"]
@@ -47,22 +57,15 @@ _ON_GROUND: Final[int] = mavlink.MAV_LANDED_STATE_ON_GROUND
 _IN_AIR: Final[int] = mavlink.MAV_LANDED_STATE_IN_AIR
 _TAKING_OFF: Final[int] = mavlink.MAV_LANDED_STATE_TAKEOFF
 _LANDING: Final[int] = mavlink.MAV_LANDED_STATE_LANDING
-LAND_DETECT_S = 1.0  # ArduCopter's land detector needs about a second on the ground
-HOLD_CAPTURE_M_S = 0.1  # braking ends, and position hold starts, below this speed
-ACCEL_Z_M_S2 = 2.5
-KP_POS = 1.0
+_F = mavlink
+_CUSTOM, _STAB, _GUIDED_F, _AUTO_F, _MANUAL_F, _ARMED_F = (
+    _F.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, _F.MAV_MODE_FLAG_STABILIZE_ENABLED,
+    _F.MAV_MODE_FLAG_GUIDED_ENABLED, _F.MAV_MODE_FLAG_AUTO_ENABLED,
+    _F.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED, _F.MAV_MODE_FLAG_SAFETY_ARMED)
+#: PX4 COM_OBL_RC_ACT -> the mode it falls back to (6 terminate and 7 disarm: none)
+_OBL_MODES: Final = {0: "POSCTL", 1: "ALTCTL", 2: "MANUAL", 3: "AUTO.RTL", 4: "AUTO.LAND",
+                     5: "AUTO.LOITER"}
 _ZERO: Vec3 = (0.0, 0.0, 0.0)
-
-
-@dataclass(frozen=True)
-class PositionTarget:
-    """A decoded setpoint in the local NED frame; None = ignored by the type mask."""
-
-    position_ned_m: Vec3 | None
-    velocity_ned_m_s: Vec3 | None
-    acceleration_ned_m_s2: Vec3 | None
-    yaw_rad: float | None
-    yaw_rate_rad_s: float | None
 
 
 class SetpointOutcome(Enum):
@@ -73,35 +76,13 @@ class SetpointOutcome(Enum):
     REJECTED = "rejected"  # unusable (force bit): dropped without effect
 
 
-class _Sub(Enum):
-    HOLD = "hold"
-    POS = "pos"
-    POSVEL = "posvel"
-    VEL = "vel"
-    ACCEL = "accel"
-    TAKEOFF = "takeoff"
-
-
-def _sqrt_ctrl(error: float, accel: float) -> float:
-    """ArduPilot's square-root controller: linear near zero, constant decel far away."""
-    linear = accel / (KP_POS * KP_POS)
-    if abs(error) <= linear:
-        return KP_POS * error
-    return math.copysign(math.sqrt(2.0 * accel * (abs(error) - 0.5 * linear)), error)
-
-
-def _clip_xy(vx: float, vy: float, limit: float) -> tuple[float, float]:
-    h = math.hypot(vx, vy)
-    if h > limit > 0.0:
-        return vx * limit / h, vy * limit / h
-    return vx, vy
-
-
-class Autopilot:
+class Autopilot(Guidance):
     """Flight-mode logic over a :class:`Multirotor`; call :meth:`tick` at a fixed rate.
 
     ``send_text(severity, text)`` is called (on the owner's thread) for STATUSTEXT.
-    Command methods return a MAV_RESULT value.
+    Command methods return a MAV_RESULT value. :attr:`events` collects what the vehicle
+    announces unasked ("home": the home position was set; "armed"; "disarmed"), drained
+    by its owner.
     """
 
     def __init__(
@@ -109,49 +90,43 @@ class Autopilot:
         personality: Personality,
         params: ParamTable,
         model: Multirotor,
-        ekf_delay_s: float,
+        boot: Boot,
         home_alt_amsl_m: float,
         send_text: Callable[[int, str], None],
     ) -> None:
-        self._pers = personality
-        self._params = params
-        self._model = model
-        self._ekf_delay_s = ekf_delay_s
+        super().__init__(personality, params, model)
+        self.boot = boot
         self._home_alt_amsl_m = home_alt_amsl_m
-        self._text = send_text
-        self.time_s = 0.0
-        boot = personality.mode(personality.boot_mode)
-        assert boot is not None
-        self.mode: ModeSpec = boot
-        self.armed = False
-        self.landed = True
-        self._limits = personality.limits(params)
+        self._send_text = send_text
+        self.events: list[str] = []
+        self.failsafe = False
+        self._intent: ModeSpec | None = None  # PX4: the mode to return to after a failsafe
+        self._set_while_booting = False
+        self._booted = False
+        self._home = False
         self._ground_s = 0.0
         self._landed_s = 0.0
-        self._sub = _Sub.HOLD
-        self._hold: Vec3 | None = None
-        self._target_pos: Vec3 = _ZERO
-        self._target_vel: Vec3 = _ZERO
-        self._target_acc: Vec3 = _ZERO
-        self._target_s = 0.0
-        self._takeoff_alt_m = 0.0
-        self._land_xy: tuple[float, float] = (0.0, 0.0)
-        self._rtl_phase = 0
+        self._flight_s = 0.0  # airborne since the last arming
+        self.total_flight_s = 0.0
         self._fence_breached = False
         self._offboard: PositionTarget | None = None
+        self._offboard_ever = False
         self._offboard_last_s = -math.inf
         self._offboard_prev_s = -math.inf
+        self._next_check_s = 0.0
         model.set_motors(False)
 
     # -- queries ---------------------------------------------------------------------
 
     @property
-    def limits(self) -> Limits:
-        return self._limits
+    def ekf_ready(self) -> bool:
+        """The EKF has a position estimate (positions are sent, arming is possible): not
+        before the autopilot has booted, however short ``--ekf-delay``."""
+        return self.boot.position(self.time_s) and self.boot.booted(self.time_s)
 
     @property
-    def ekf_ready(self) -> bool:
-        return self.time_s >= self._ekf_delay_s
+    def booted(self) -> bool:
+        return self.boot.booted(self.time_s)
 
     @property
     def state(self) -> MultirotorState:
@@ -163,10 +138,44 @@ class Autopilot:
         beh = self.mode.behaviour
         if self.landed or not self.armed:
             return _ON_GROUND
-        if beh is Behaviour.LAND or (beh is Behaviour.RTL and self._rtl_phase >= 2):
+        if beh is Behaviour.LAND or (beh is Behaviour.RTL and self._rtl_phase >= 2) \
+                or self._descend_from is not None:
             return _LANDING
-        taking_off = self._sub is _Sub.TAKEOFF or self.mode.behaviour is Behaviour.TAKEOFF
+        taking_off = self._sub is Sub.TAKEOFF or self.mode.behaviour is Behaviour.TAKEOFF
         return _TAKING_OFF if taking_off else _IN_AIR
+
+    @property
+    def base_mode(self) -> int:
+        """HEARTBEAT.base_mode as the real autopilot sets it. ArduCopter: 89 (manual input,
+        stabilize, guided, custom) in every mode measured, +128 armed. PX4: from its control
+        flags: manual modes 81, AUTO 29, OFFBOARD 17 once it has had a setpoint (1 before)."""
+        armed = _ARMED_F if self.armed else 0
+        if not self._pers.is_px4:
+            return _MANUAL_F | _STAB | _GUIDED_F | _CUSTOM | armed
+        beh, name = self.mode.behaviour, self.mode.name
+        if beh is Behaviour.OFFBOARD:
+            flags = _STAB if self._offboard_ever else 0
+        elif name == "ACRO":
+            flags = _MANUAL_F
+        elif beh is Behaviour.MANUAL or name == "POSCTL":
+            flags = _MANUAL_F | _STAB
+        else:
+            flags = _AUTO_F | _GUIDED_F | _STAB
+        return _CUSTOM | flags | armed
+
+    @property
+    def system_status(self) -> int:
+        """HEARTBEAT.system_status. ArduCopter: BOOT while booting, ACTIVE flying, else
+        STANDBY. PX4: ACTIVE armed (CRITICAL in a failsafe), STANDBY when its pre-flight
+        checks pass, UNINIT when not (booting, OFFBOARD without setpoints)."""
+        m = mavlink
+        if not self._pers.is_px4:
+            if not self.booted:
+                return m.MAV_STATE_BOOT
+            return m.MAV_STATE_ACTIVE if self.armed and not self.landed else m.MAV_STATE_STANDBY
+        if self.armed:
+            return m.MAV_STATE_CRITICAL if self.failsafe else m.MAV_STATE_ACTIVE
+        return m.MAV_STATE_STANDBY if not self._arm_refusal() else m.MAV_STATE_UNINIT
 
     def params_changed(self) -> None:
         self._limits = self._pers.limits(self._params)
@@ -178,11 +187,15 @@ class Autopilot:
         if spec is None:
             self._text(SEV_WARNING, f"Unknown mode {custom_mode}")
             return FAILED
+        if self.failsafe and spec is not self.mode:
+            self._end_failsafe()  # the pilot (or the companion) takes over
         if spec is self.mode:
             return ACCEPTED
         if self.armed and not spec.selectable_armed:
             self._text(SEV_WARNING, f"Mode change to {spec.name} failed: no mission")
             return FAILED
+        if not self.booted:
+            self._set_while_booting = True
         self._enter(spec)
         return ACCEPTED
 
@@ -190,16 +203,26 @@ class Autopilot:
         if self.armed:
             return ACCEPTED
         if not force:
-            reason = self._arm_refusal()
-            if reason is not None:
-                self._text(SEV_CRITICAL, reason)
+            reasons = self._arm_refusal()
+            if reasons:
+                for reason in reasons:
+                    self._text(SEV_CRITICAL, reason)
                 return self._pers.arm_denied_result
         self.armed = True
         self.landed = self._model.state.on_ground
         self._landed_s = 0.0
+        self._armed_s = self.time_s
+        self._flight_s = 0.0
+        self._integral = [0.0, 0.0, 0.0]
+        self._climb_from_s = None
         self._model.set_motors(True)
         self._model.command_velocity(_ZERO)
         self._enter(self.mode, force=True)
+        texts = self._pers.texts
+        self._text(SEV_INFO, texts.armed)
+        if texts.armed_after:
+            self._text(SEV_INFO, texts.armed_after.format(log=self.boot.log_name))
+        self.events.append("armed")
         return ACCEPTED
 
     def disarm(self, force: bool) -> int:
@@ -208,7 +231,7 @@ class Autopilot:
         if not (self.landed or force):
             self._text(SEV_CRITICAL, "Disarm refused: not landed")
             return self._pers.arm_denied_result
-        self._disarm()
+        self._disarm(self._pers.texts.disarmed)
         return ACCEPTED
 
     def takeoff(self, param7: float) -> int:
@@ -230,10 +253,7 @@ class Autopilot:
             return FAILED
         if param7 <= 0.0:
             return FAILED
-        p = self._model.state.position_ned_m
-        self._sub = _Sub.TAKEOFF
-        self._takeoff_alt_m = param7
-        self._target_pos = (p[0], p[1], -param7)
+        self._start_takeoff(param7)
         return ACCEPTED
 
     def land(self) -> int:
@@ -249,7 +269,8 @@ class Autopilot:
                 return SetpointOutcome.REJECTED
             self._offboard_prev_s, self._offboard_last_s = self._offboard_last_s, self.time_s
             self._offboard = target
-            if self.mode.behaviour is not Behaviour.OFFBOARD:
+            self._offboard_ever = True
+            if self.mode.behaviour is not Behaviour.OFFBOARD or self.failsafe:
                 return SetpointOutcome.STORED
             self._apply_target(target)
             return SetpointOutcome.APPLIED
@@ -264,8 +285,9 @@ class Autopilot:
     # -- the loop --------------------------------------------------------------------
 
     def tick(self, dt_s: float) -> None:
-        """Run guidance and failsafes for one step of ``dt_s`` simulated seconds."""
+        """Run boot, failsafes and guidance for one step of ``dt_s`` simulated seconds."""
         self.time_s += dt_s
+        self._boot_tick()
         if self.armed:
             self._failsafes()
         climbing = False
@@ -276,42 +298,101 @@ class Autopilot:
             elif self.landed:
                 self.landed = False
                 self._landed_s = 0.0
+                if self._pers.texts.takeoff:
+                    self._text(SEV_INFO, self._pers.texts.takeoff)
+        falling = self._model.state.velocity_ned_m_s[2]
         self._model.step(dt_s)
         if self.armed:
-            self._detect_landing(dt_s, climbing)
+            if not self.landed:
+                self._flight_s += dt_s
+                self.total_flight_s += dt_s
+            self._detect_landing(dt_s, climbing, falling)
 
     # -- internals -------------------------------------------------------------------
 
-    def _arm_refusal(self) -> str | None:
-        px4 = self._pers.is_px4
-        if not self.ekf_ready:
-            return (
-                "Arming denied: no position estimate" if px4 else "PreArm: Need Position Estimate"
-            )
+    def _text(self, severity: int, text: str) -> None:
+        for sev, said in self.boot.say(self.time_s, severity, text):
+            self._send_text(sev, said)
+
+    def _boot_tick(self) -> None:
+        t = self.time_s
+        for sev, text in self.boot.due(t):
+            self._send_text(sev, text)
+        if not self._booted and self.booted:
+            self._booted = True
+            if self._set_while_booting and self.boot.profile.revert_mode_at_ready \
+                    and not self.armed:
+                boot_mode = self._pers.mode(self._pers.boot_mode)
+                assert boot_mode is not None
+                self._enter(boot_mode)  # silently, as ArduCopter's init does
+        if not self._home and self.boot.home_set(t):
+            self._home = True
+            self.events.append("home")
+        if not self.armed and self.boot.prearm_due(t):
+            reasons = self._arm_refusal()
+            if reasons:
+                first = reasons[0].removeprefix("Arm: ")
+                self._text(SEV_CRITICAL, self.boot.profile.prearm_prefix + first)
+
+    def _arm_refusal(self) -> list[str]:
+        """Why arming is refused now, in the autopilot's words ([] = it would arm)."""
+        texts = self._pers.texts
+        phase = self.boot.phase(self.time_s)
+        out: list[str] = []
+        if self._pers.is_px4:
+            if phase is not Phase.READY or not self.mode.can_arm or (
+                    self.mode.behaviour is Behaviour.OFFBOARD and not self._offboard_ok()):
+                out.append(texts.not_ready)
+            return out
+        t = self.time_s
+        if phase in (Phase.BOOTING, Phase.ALIGNING):
+            out += ["Arm: Need Alt Estimate", "Arm: Accels inconsistent",
+                    "Arm: EKF attitude is bad", "Arm: AHRS: waiting for home"]
+        elif phase is Phase.NO_HOME:
+            a = self.boot.anchors
+            # SITL's IMUs disagree as they warm up: first the accelerometers, then the gyros
+            late = t >= a["init"] + 0.6 * (a["gps"] - a["init"])
+            out += ["Arm: Gyros inconsistent" if late else "Arm: Accels inconsistent",
+                    "Arm: AHRS: waiting for home"]
+        elif phase is Phase.NO_POSITION:
+            out.append("Arm: Need Position Estimate")
         if not self.mode.can_arm:
-            return "Arming denied: mode not armable" if px4 else "Arm: Mode not armable"
-        if self.mode.behaviour is Behaviour.OFFBOARD and not self._offboard_ok():
-            return "Arming denied: no offboard setpoint stream"
-        return None
+            out.append(texts.not_armable.format(mode=self.mode.name))
+        return out
 
     def _offboard_ok(self) -> bool:
-        loss = self._limits.offboard_loss_s or 1.0
-        fresh = self.time_s - self._offboard_last_s <= loss
-        return fresh and self._offboard_last_s - self._offboard_prev_s <= 0.5
+        """PX4's offboard signal is valid while setpoints keep coming, one at least every
+        0.5 s (its 2 Hz minimum) or COM_OF_LOSS_T if that is longer."""
+        limit = max(0.5, self._limits.offboard_loss_s or 0.0)
+        return self.time_s - self._offboard_last_s <= 0.5 and \
+            self._offboard_last_s - self._offboard_prev_s <= limit
 
-    def _disarm(self) -> None:
+    def _disarm(self, text: str) -> None:
         self.armed = False
         self._model.set_motors(False)
-        self._sub = _Sub.HOLD
+        self._sub = Sub.HOLD
         self._hold = None
-        self._text(SEV_INFO, "Disarming motors")
+        self._descend_from = None
+        if self._pers.is_px4:
+            after = self._pers.flight.after_land_mode
+            if self.failsafe and self._intent is not None:
+                self._enter(self._intent)  # the failsafe ends; the mode asked for is back
+            elif self.mode.behaviour is Behaviour.LAND and after is not None:
+                spec = self._pers.mode(px4_mode(after))
+                assert spec is not None
+                self._enter(spec)
+            self.failsafe = False
+            self._intent = None
+        self._text(SEV_INFO, text)
+        self.events.append("disarmed")
 
     def _enter(self, spec: ModeSpec, force: bool = False) -> None:
         if spec is self.mode and not force:
             return
         self.mode = spec
-        p = self._model.state.position_ned_m
+        p = self.estimate.position_ned_m
         self._fence_breached = False
+        self._descend_from = None
         if spec.behaviour in (Behaviour.GUIDED, Behaviour.HOLD, Behaviour.MANUAL):
             self._brake()
         elif spec.behaviour is Behaviour.LAND:
@@ -325,52 +406,52 @@ class Autopilot:
             if self._offboard is not None and self._offboard_ok():
                 self._apply_target(self._offboard)
 
-    def _brake(self) -> None:
-        self._sub = _Sub.HOLD
-        self._hold = None
+    def _takeoff_done(self) -> None:
+        spec = self._pers.mode(PX4_AUTO_LOITER)
+        assert spec is not None
+        self._enter(spec)
 
-    def _apply_target(self, t: PositionTarget) -> None:
-        now = self.time_s
-        self._target_s = now
-        if t.yaw_rad is not None:
-            self._model.command_yaw(t.yaw_rad)
-        elif t.yaw_rate_rad_s is not None:
-            self._model.command_yaw_rate(t.yaw_rate_rad_s)
-        pos, vel, acc = t.position_ned_m, t.velocity_ned_m_s, t.acceleration_ned_m_s2
-        self._target_vel = vel if vel is not None else _ZERO
-        self._target_acc = acc if acc is not None else _ZERO
-        if pos is not None and vel is not None:
-            self._sub, self._target_pos = _Sub.POSVEL, pos
-        elif pos is not None:
-            self._sub, self._target_pos = _Sub.POS, pos
-        elif vel is not None:
-            self._sub = _Sub.VEL
-        elif acc is not None:
-            self._sub = _Sub.ACCEL
-        else:
-            self._brake()
+    def _end_failsafe(self) -> None:
+        self.failsafe = False
+        self._intent = None
+        self._descend_from = None
 
     def _failsafes(self) -> None:
         lim = self._limits
         beh = self.mode.behaviour
-        if (
-            beh is Behaviour.OFFBOARD
-            and lim.offboard_loss_s is not None
-            and self.time_s - self._offboard_last_s > lim.offboard_loss_s
-        ):
-            self._text(SEV_WARNING, "Failsafe: offboard lost, switching to Position")
-            spec = self._pers.mode(PX4_POSCTL)
-            assert spec is not None
-            self._enter(spec)
+        f = self._pers.flight
+        if (beh is Behaviour.OFFBOARD and not self.failsafe and lim.offboard_loss_s is not None
+                and self.time_s >= self._next_check_s):
+            self._next_check_s = self.time_s + f.failsafe_check_s
+            if self.time_s - self._offboard_last_s > lim.offboard_loss_s:
+                self._offboard_lost()
         if not lim.fence_enabled or self.landed or beh in (Behaviour.LAND, Behaviour.RTL):
             return
-        p = self._model.state.position_ned_m
+        p = self.estimate.position_ned_m
         outside = (lim.fence_radius_m > 0.0 and math.hypot(p[0], p[1]) > lim.fence_radius_m) or (
             lim.fence_alt_max_m > 0.0 and -p[2] > lim.fence_alt_max_m
         )
         if outside and not self._fence_breached:
             self._fence_breached = True
             self._fence_action()
+
+    def _offboard_lost(self) -> None:
+        """PX4: offboard setpoints stopped for COM_OF_LOSS_T; act by COM_OBL_RC_ACT."""
+        action = int(self._params.get("COM_OBL_RC_ACT"))
+        self._text(SEV_CRITICAL, self._pers.texts.failsafe_offboard)
+        intent = self.mode
+        if action == 7:  # disarm, in the air too
+            self._disarm(self._pers.texts.disarmed)
+            return
+        if action == 6:  # flight termination: the motors stop
+            self._disarm(self._pers.texts.disarmed)
+            return
+        spec = self._pers.mode(px4_mode(_OBL_MODES.get(action, "POSCTL")))
+        assert spec is not None
+        self._enter(spec)
+        self.failsafe, self._intent = True, intent
+        if action in (0, 1, 2):  # a mode that needs RC, and there is none: descend in place
+            self._descend_from = (self.time_s, self._model.state.velocity_ned_m_s)
 
     def _fence_action(self) -> None:
         pers = self._pers
@@ -390,143 +471,35 @@ class Autopilot:
         if spec is not None:
             self._enter(spec)
 
-    def _guide(self, dt_s: float) -> bool:
-        """Command the model for this step; True if the command would lift off the ground."""
-        beh = self.mode.behaviour
+    def _detect_landing(self, dt_s: float, climbing: bool, falling_m_s: float) -> None:
         s = self._model.state
-        lim = self._limits
-        if beh is Behaviour.MANUAL:
-            self._model.command_velocity(_ZERO)
-            return False
-        if beh is Behaviour.LAND:
-            return self._land_cmd(s, self._land_xy)
-        if beh is Behaviour.RTL:
-            return self._rtl_cmd(s)
-        if beh is Behaviour.TAKEOFF:
-            if -s.position_ned_m[2] >= self._takeoff_alt_m - 0.1:
-                spec = self._pers.mode(PX4_AUTO_LOITER)
-                assert spec is not None
-                self._enter(spec)
-                return False
-            return self._goto(s, self._target_pos)
-        if beh is Behaviour.HOLD or self._sub is _Sub.HOLD:
-            return self._hold_cmd(s)
-        timed_out = self.time_s - self._target_s > lim.setpoint_timeout_s
-        if self._sub is _Sub.TAKEOFF:
-            if -s.position_ned_m[2] >= self._takeoff_alt_m - 0.1:
-                self._sub = _Sub.POS
-            return self._goto(s, self._target_pos)
-        if self._sub is _Sub.POS:
-            return self._goto(s, self._target_pos)
-        if timed_out and not self._pers.is_px4:
-            return self._on_timeout(s)
-        age = self.time_s - self._target_s
-        if self._sub is _Sub.POSVEL:
-            v = self._target_vel
-            tp = self._target_pos
-            moving = (tp[0] + v[0] * age, tp[1] + v[1] * age, tp[2] + v[2] * age)
-            return self._goto(s, moving, feedforward=v)
-        if self._sub is _Sub.VEL:
-            v, a = self._target_vel, self._target_acc
-            return self._velocity((v[0] + a[0] * age, v[1] + a[1] * age, v[2] + a[2] * age))
-        return self._acceleration(s, self._target_acc)
-
-    def _on_timeout(self, s: MultirotorState) -> bool:
-        if self._sub is _Sub.POSVEL:
-            v, age = self._target_vel, self._limits.setpoint_timeout_s
-            tp = self._target_pos
-            self._target_pos = (tp[0] + v[0] * age, tp[1] + v[1] * age, tp[2] + v[2] * age)
-            self._sub = _Sub.POS
-            return self._goto(s, self._target_pos)
-        self._brake()
-        return self._hold_cmd(s)
-
-    def _hold_cmd(self, s: MultirotorState) -> bool:
-        if self._hold is None:
-            v = s.velocity_ned_m_s
-            if math.hypot(v[0], v[1], v[2]) > HOLD_CAPTURE_M_S and not self.landed:
-                self._model.command_velocity(_ZERO)
-                return False
-            self._hold = s.position_ned_m
-        return self._goto(s, self._hold)
-
-    def _velocity(self, v: Vec3) -> bool:
-        lim = self._limits
-        vx, vy = _clip_xy(v[0], v[1], lim.speed_xy_m_s)
-        vz = min(max(v[2], -lim.speed_up_m_s), lim.speed_down_m_s)
-        self._model.command_velocity((vx, vy, vz))
-        return vz < -0.05
-
-    def _acceleration(self, s: MultirotorState, a: Vec3) -> bool:
-        lim = self._limits
-        ax, ay = _clip_xy(a[0], a[1], lim.accel_xy_m_s2)
-        az = min(max(a[2], -ACCEL_Z_M_S2), ACCEL_Z_M_S2)
-        v = s.velocity_ned_m_s
-        h = math.hypot(v[0], v[1])
-        if h >= lim.speed_xy_m_s and ax * v[0] + ay * v[1] > 0.0:
-            along = (ax * v[0] + ay * v[1]) / (h * h)
-            ax, ay = ax - along * v[0], ay - along * v[1]
-        if (v[2] <= -lim.speed_up_m_s and az < 0.0) or (v[2] >= lim.speed_down_m_s and az > 0.0):
-            az = 0.0
-        self._model.command_acceleration((ax, ay, az))
-        return az < -0.05
-
-    def _goto(self, s: MultirotorState, target: Vec3, feedforward: Vec3 = _ZERO) -> bool:
-        lim = self._limits
-        p = s.position_ned_m
-        ex, ey, ez = target[0] - p[0], target[1] - p[1], target[2] - p[2]
-        dist = math.hypot(ex, ey)
-        vx, vy = feedforward[0], feedforward[1]
-        if dist > 1e-9:
-            speed = _sqrt_ctrl(dist, 0.5 * lim.accel_xy_m_s2)
-            vx, vy = vx + ex / dist * speed, vy + ey / dist * speed
-        vz = feedforward[2] + _sqrt_ctrl(ez, 0.5 * ACCEL_Z_M_S2)
-        return self._velocity((vx, vy, vz))
-
-    def _land_cmd(self, s: MultirotorState, xy: tuple[float, float]) -> bool:
-        lim = self._limits
-        p = s.position_ned_m
-        alt = -p[2]
-        descent = lim.land_speed_high_m_s if alt > lim.land_alt_low_m else lim.land_speed_m_s
-        ex, ey = xy[0] - p[0], xy[1] - p[1]
-        dist = math.hypot(ex, ey)
-        vx = vy = 0.0
-        if dist > 1e-9:
-            speed = _sqrt_ctrl(dist, 0.5 * lim.accel_xy_m_s2)
-            vx, vy = ex / dist * speed, ey / dist * speed
-        self._velocity((vx, vy, descent))
-        return False
-
-    def _rtl_cmd(self, s: MultirotorState) -> bool:
-        lim = self._limits
-        p = s.position_ned_m
-        if self._rtl_phase == 0:
-            self._target_pos = (p[0], p[1], -max(lim.rtl_alt_m, -p[2]))
-            self._rtl_phase = 1 if not self.landed else 2
-        if self._rtl_phase == 1:
-            climb_done = -p[2] >= -self._target_pos[2] - 0.2
-            home = (0.0, 0.0, self._target_pos[2])
-            target = home if climb_done else self._target_pos
-            if climb_done and math.hypot(p[0], p[1]) < 0.3:
-                self._rtl_phase = 2
-            return self._goto(s, target)
-        return self._land_cmd(s, (0.0, 0.0))
-
-    def _detect_landing(self, dt_s: float, climbing: bool) -> None:
-        s = self._model.state
+        f = self._pers.flight
+        landing = self.mode.behaviour in (Behaviour.LAND, Behaviour.RTL) \
+            or self._descend_from is not None
         if not self.landed:
             if s.on_ground and not climbing:
+                if self._ground_s == 0.0 and self._pers.texts.touchdown:
+                    self._text(SEV_INFO, self._pers.texts.touchdown.format(
+                        speed=f"{max(falling_m_s, 0.0):.6f}"))
                 self._ground_s += dt_s
-                if self._ground_s >= LAND_DETECT_S:
+                detect = f.land_detect_auto_s if self.mode.behaviour is Behaviour.LAND \
+                    else f.land_detect_s
+                if self._ground_s >= detect:
                     self.landed = True
                     self._landed_s = 0.0
                     self._hold = None
+                    if self._pers.texts.landed:
+                        self._text(SEV_INFO, self._pers.texts.landed)
             else:
                 self._ground_s = 0.0
             return
+        self._ground_s = 0.0
         self._landed_s += dt_s
         lim = self._limits
-        landing = self.mode.behaviour in (Behaviour.LAND, Behaviour.RTL)
         auto_disarm = lim.disarm_delay_s > 0 and self._landed_s >= lim.disarm_delay_s
-        if auto_disarm or (landing and self._landed_s >= lim.land_disarm_delay_s):
-            self._disarm()
+        texts = self._pers.texts
+        if landing and self._landed_s >= lim.land_disarm_delay_s:
+            self._disarm(texts.disarmed_landed)
+        elif auto_disarm:
+            self._disarm(texts.disarmed_preflight if self._flight_s == 0.0
+                         else texts.disarmed_landed)

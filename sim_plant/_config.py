@@ -15,10 +15,12 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from sim_plant._boot import BootTimes
 from sim_plant._errors import SimConfigError
 from sim_plant._links import Endpoint
-from sim_plant._personality import PERSONALITIES
+from sim_plant._personality import PERSONALITIES, Personality
 from sim_plant._telemetry import Geo
+from sim_plant._tracking import TRACKING_MODELS, tracking_params
 from sim_plant.multirotor import MultirotorParams
 
 __all__ = [
@@ -43,12 +45,18 @@ class SimConfig:
     base_port: int = 5760
     speedup: float = 1.0
     home: Geo = CMAC_HOME
-    ekf_delay_s: float = 5.0
+    ekf_delay_s: float | None = None  # default: the personality's (fast, or real)
     personality: str = "arducopter"
     signing_key: bytes | None = None
     model: MultirotorParams = field(default_factory=MultirotorParams)
     params: tuple[tuple[str, float], ...] = ()
     physics_rate_hz: float = 400.0
+    boot_delay_s: float | None = None  # default: the personality's (ArduCopter 2.45 s)
+    gps_delay_s: float | None = None  # default: the real share of the EKF delay
+    realistic: bool = False  # the real EKF and GPS delays (ArduCopter 41.6 s, 20.0 s)
+    tracking: str | None = None  # default: the personality's model (sim_plant._tracking)
+    push: tuple[Endpoint, ...] | None = None  # default: PX4 udp:127.0.0.1:14540+instance
+    wait_for_client: bool | None = None  # default: ArduCopter yes (SITL's SERIAL0), PX4 no
 
     def __post_init__(self) -> None:
         if not 0 <= self.instance <= 254:
@@ -59,8 +67,16 @@ class SimConfig:
             raise SimConfigError(f"base port {self.base_port} + 10 * instance is not a port")
         if not (math.isfinite(self.speedup) and 0.0 < self.speedup <= 1000.0):
             raise SimConfigError(f"speedup: expected 0 < X <= 1000, found {self.speedup}")
-        if not (math.isfinite(self.ekf_delay_s) and 0.0 <= self.ekf_delay_s <= 3600.0):
-            raise SimConfigError(f"ekf delay: expected 0..3600 s, found {self.ekf_delay_s}")
+        for name, value in (("ekf delay", self.ekf_delay_s), ("gps delay", self.gps_delay_s),
+                            ("boot delay", self.boot_delay_s)):
+            if value is not None and not (math.isfinite(value) and 0.0 <= value <= 3600.0):
+                raise SimConfigError(f"{name}: expected 0..3600 s, found {value}")
+        if self.tracking is not None and self.tracking not in TRACKING_MODELS:
+            raise SimConfigError(f"tracking: expected one of {', '.join(TRACKING_MODELS)}, "
+                                 f"found {self.tracking!r}")
+        for ep in self.push or ():
+            if ep.scheme != "udp" or not ep.port:
+                raise SimConfigError(f"push: expected udp:HOST:PORT with a port, found {ep}")
         if self.personality not in PERSONALITIES:
             known = ", ".join(sorted(PERSONALITIES))
             raise SimConfigError(
@@ -77,6 +93,37 @@ class SimConfig:
             raise SimConfigError(f"home: latitude/longitude out of range: {h.lat_deg}, {h.lon_deg}")
         if not math.isfinite(h.alt_m) or abs(h.alt_m) > 10000.0:
             raise SimConfigError(f"home: altitude {h.alt_m} m out of range")
+
+    @property
+    def persona(self) -> Personality:
+        return PERSONALITIES[self.personality]
+
+    @property
+    def boot_times(self) -> BootTimes:
+        """When this vehicle leaves BOOT, has GPS and home, and a position estimate."""
+        return self.persona.boot.times(self.boot_delay_s, self.gps_delay_s, self.ekf_delay_s,
+                                       self.realistic)
+
+    @property
+    def resolved_model(self) -> MultirotorParams:
+        """``model`` with the tracking model's response (``tracking`` or the personality's)."""
+        return tracking_params(self.tracking or self.persona.tracking, self.model)
+
+    @property
+    def waits_for_client(self) -> bool:
+        """Whether the clock starts only at the first connection (ArduCopter SITL's boot
+        waits for its first client on SERIAL0, TCP 5760; PX4 SITL boots at once)."""
+        if self.wait_for_client is not None:
+            return self.wait_for_client
+        return not self.persona.is_px4
+
+    @property
+    def resolved_push(self) -> tuple[Endpoint, ...]:
+        """Where the vehicle sends MAVLink from boot (PX4's offboard link: 14540+instance)."""
+        if self.push is not None:
+            return self.push
+        port = self.persona.default_push_port
+        return (Endpoint("udp", "127.0.0.1", port + self.instance),) if port else ()
 
     @property
     def resolved_sysid(self) -> int:
@@ -151,10 +198,26 @@ def build_parser(description: str) -> _Parser:
     p.add_argument(
         "--ekf-delay",
         type=float,
-        default=5.0,
         metavar="S",
-        help="simulated seconds until the EKF has a position estimate",
+        help="simulated seconds until the EKF has a position estimate and the vehicle arms "
+        "(default: ArduCopter 5, PX4 4.3; --realistic: ArduCopter 41.6)",
     )
+    p.add_argument("--gps-delay", type=float, metavar="S",
+                   help="simulated seconds until GPS fix, EKF origin and home "
+                   "(default: its real share of the EKF delay; ArduCopter really 20.0)")
+    p.add_argument("--boot-delay", type=float, metavar="S",
+                   help="simulated seconds until booted (ArduCopter: HEARTBEAT BOOT, and a "
+                   "mode set meanwhile reverts then; default 2.45)")
+    p.add_argument("--realistic", action="store_true",
+                   help="the real autopilot's EKF and GPS delays (ArduCopter: armable at 41.6 s)")
+    p.add_argument("--tracking", choices=sorted(TRACKING_MODELS),
+                   help="velocity response model (default: the personality's, fitted to it)")
+    p.add_argument("--push", action="append", default=None, metavar="URL",
+                   help="udp:HOST:PORT to send MAVLink to from boot (repeatable; 'none' for no "
+                   "push; default: PX4 udp:127.0.0.1:14540+instance, ArduCopter none)")
+    p.add_argument("--no-wait", action="store_true",
+                   help="start the clock at once (default: ArduCopter boots at its first "
+                   "connection, as ArduPilot SITL waits for its first client; PX4 at once)")
     p.add_argument("--personality", choices=sorted(PERSONALITIES), default="arducopter")
     p.add_argument("--signing-key", type=Path, metavar="FILE", help="enable MAVLink 2 signing")
     p.add_argument("--seed", type=int, default=0, help="seed for wind gusts and sensor noise")
@@ -188,6 +251,9 @@ def config_from_args(ns: argparse.Namespace) -> SimConfig:
         velocity_noise_std_m_s=ns.noise / 2.0,
         seed=ns.seed,
     )
+    push: tuple[Endpoint, ...] | None = None
+    if ns.push is not None:
+        push = () if ns.push == ["none"] else tuple(Endpoint.parse(u) for u in ns.push)
     return SimConfig(
         instance=ns.instance,
         sysid=ns.sysid,
@@ -196,6 +262,12 @@ def config_from_args(ns: argparse.Namespace) -> SimConfig:
         speedup=ns.speedup,
         home=Geo(lat, lon, alt),
         ekf_delay_s=ns.ekf_delay,
+        gps_delay_s=ns.gps_delay,
+        boot_delay_s=ns.boot_delay,
+        realistic=ns.realistic,
+        tracking=ns.tracking,
+        push=push,
+        wait_for_client=False if ns.no_wait else None,
         personality=ns.personality,
         signing_key=read_signing_key(ns.signing_key) if ns.signing_key else None,
         model=model,

@@ -2,8 +2,11 @@
 
 Each TCP client and each UDP peer (by source address, like ArduPilot's ``udpin``) is a
 :class:`Link` with its own pymavlink parser, sequence numbers, signing state and stream
-table. Sockets are non-blocking; a slow TCP client's backlog is capped and the excess
-dropped (and counted), so one stuck client cannot stall the vehicle.
+table. A *push* endpoint is PX4 SITL's offboard link: a UDP socket of its own that sends
+to ``udp:HOST:PORT`` (127.0.0.1:14540) from boot, whether anyone listens or not, and takes
+what comes back from anyone as that one link. Sockets are non-blocking; a slow TCP
+client's backlog is capped and the excess dropped (and counted), so one stuck client
+cannot stall the vehicle.
 
 Threading: everything here runs on the simulator's loop thread, except
 :meth:`Transport.wake`, which any thread may call.
@@ -31,6 +34,7 @@ __all__ = ["Endpoint", "Link", "Transport"]
 _LOG = logging.getLogger(__name__)
 MAX_BACKLOG_BYTES = 1 << 20
 MAX_UDP_PEERS = 16
+MAX_UDP_QUEUE = 4096  # datagrams waiting for the next flush
 # may arrive unsigned on a signed link (as ArduPilot accepts them)
 _UNSIGNED_OK = frozenset({mavlink2.MAVLINK_MSG_ID_HEARTBEAT, mavlink2.MAVLINK_MSG_ID_RADIO_STATUS})
 
@@ -96,6 +100,10 @@ class Link:
     def send(self, msg: Any) -> None:
         self.mav.send(msg)
 
+    def send_raw(self, data: bytes) -> None:
+        """Bytes that are not MAVLink (ArduPilot SITL's console text on its first port)."""
+        self._sender(data)
+
     def parse(self, data: bytes) -> list[Any]:
         """Decode what arrived; bad bytes come back as BAD_DATA / UNKNOWN_n messages."""
         try:
@@ -132,14 +140,18 @@ class Transport:
         endpoints: tuple[Endpoint, ...],
         new_link: Callable[[str, Callable[[bytes], None]], Link],
         closed_link: Callable[[Link], None],
+        push: tuple[Endpoint, ...] = (),
     ) -> None:
         self._new_link = new_link
         self._closed_link = closed_link
         self._sel = selectors.DefaultSelector()
         self._listeners: list[socket.socket] = []
         self._udp: dict[socket.socket, dict[Any, Link]] = {}
+        self._pushed: dict[socket.socket, Link] = {}
+        self._datagrams: list[tuple[socket.socket, bytes, Any]] = []
         self._clients: dict[socket.socket, _TcpClient] = {}
         self.bound: list[Endpoint] = []
+        self.pushing: list[Endpoint] = []
         self._wake_r, self._wake_w = socket.socketpair()
         self._wake_r.setblocking(False)
         self._wake_w.setblocking(False)
@@ -150,6 +162,22 @@ class Transport:
         except OSError as exc:
             self.close()
             raise SimConfigError(f"cannot listen on {ep}: {exc.strerror or exc}") from None
+        try:
+            for ep in push:
+                self._push(ep)
+        except OSError as exc:
+            self.close()
+            raise SimConfigError(f"cannot send to {ep}: {exc.strerror or exc}") from None
+
+    def _push(self, ep: Endpoint) -> None:
+        family = socket.AF_INET6 if ":" in ep.host else socket.AF_INET
+        sock = socket.socket(family, socket.SOCK_DGRAM)
+        sock.bind((ep.host, 0))
+        sock.setblocking(False)
+        self._sel.register(sock, selectors.EVENT_READ, "push")
+        self._pushed[sock] = self._new_link(f"push:{ep}", _udp_sender(sock, (ep.host, ep.port),
+                                                                      self._datagrams))
+        self.pushing.append(ep)
 
     def _bind(self, ep: Endpoint) -> None:
         family = socket.AF_INET6 if ":" in ep.host else socket.AF_INET
@@ -189,6 +217,8 @@ class Transport:
                 self._accept(sock)
             elif key.data == "udp":
                 self._recv_udp(sock, received)
+            elif key.data == "push":
+                self._recv_push(sock, received)
             elif events & selectors.EVENT_READ:
                 self._recv_tcp(sock, received)
         return received
@@ -232,12 +262,29 @@ class Transport:
             if link is None:
                 if len(peers) >= MAX_UDP_PEERS:
                     continue
-                link = self._new_link(f"udp:{addr[0]}:{addr[1]}", _udp_sender(sock, addr))
+                link = self._new_link(f"udp:{addr[0]}:{addr[1]}",
+                                      _udp_sender(sock, addr, self._datagrams))
                 peers[addr] = link
             out.append((link, data))
 
+    def _recv_push(self, sock: socket.socket, out: list[tuple[Link, bytes]]) -> None:
+        link = self._pushed[sock]
+        for _ in range(64):
+            try:
+                data, _addr = sock.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return  # ICMP port unreachable: nobody listens yet, as PX4 does not care
+            out.append((link, data))
+
     def flush(self) -> None:
-        """Write queued TCP output without blocking; slow clients keep a backlog."""
+        """Write queued output without blocking: the datagrams, then TCP (slow clients
+        keep a backlog)."""
+        datagrams, self._datagrams[:] = list(self._datagrams), []
+        for sock, data, addr in datagrams:
+            with contextlib.suppress(OSError):  # e.g. nobody listens: PX4 does not care
+                sock.sendto(data, addr)
         for sock, client in list(self._clients.items()):
             if not client.backlog:
                 continue
@@ -262,18 +309,23 @@ class Transport:
     def close(self) -> None:
         for sock in list(self._clients):
             self._drop(sock)
-        for sock in [*self._listeners, *self._udp, self._wake_r, self._wake_w]:
+        for sock in [*self._listeners, *self._udp, *self._pushed, self._wake_r, self._wake_w]:
             with contextlib.suppress(KeyError, ValueError):
                 self._sel.unregister(sock)
             sock.close()
         self._listeners.clear()
         self._udp.clear()
+        self._pushed.clear()
         self._sel.close()
 
 
-def _udp_sender(sock: socket.socket, addr: Any) -> Callable[[bytes], None]:
+def _udp_sender(sock: socket.socket, addr: Any,
+                queue: list[tuple[socket.socket, bytes, Any]]) -> Callable[[bytes], None]:
+    """Datagrams wait for :meth:`Transport.flush`, as TCP output does, so that a client
+    never sees a reply before the simulator has published its effect."""
+
     def send(data: bytes) -> None:
-        with contextlib.suppress(OSError):
-            sock.sendto(data, addr)
+        if len(queue) < MAX_UDP_QUEUE:
+            queue.append((sock, data, addr))
 
     return send

@@ -1,8 +1,10 @@
 """Outgoing MAVLink: message builders and the per-link stream scheduler.
 
-ArduCopter streams almost nothing until asked; each link (TCP client, UDP peer) keeps
-its own table of message intervals, as each ArduPilot channel does. Intervals are in
-simulated seconds, and a stream due at ``t`` is stamped with ``t``.
+ArduCopter streams almost nothing until asked (HEARTBEAT from 1 s of boot); PX4 streams
+36 message types at once on every link (:mod:`sim_plant._telemetry_px4` builds those the
+two share no builder for). Each link (TCP client, UDP peer) keeps its own table of
+message intervals, as each ArduPilot channel and PX4 mavlink instance does. Intervals are
+in simulated seconds, and a stream due at ``t`` is stamped with ``t``.
 
 pymavlink message objects are built here and never leave the simulator's modules.
 Threading: owned by the simulator's loop thread.
@@ -11,13 +13,15 @@ Threading: owned by the simulator's loop thread.
 from __future__ import annotations
 
 import math
+import socket
 from dataclasses import dataclass
 from typing import Any, Final
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from sim_plant._autopilot import Autopilot
-from sim_plant._personality import Behaviour, Personality
+from sim_plant._personality import Personality
+from sim_plant._telemetry_px4 import PX4_BUILDERS, Px4Context, quaternion
 from sim_plant.multirotor import MultirotorState
 
 __all__ = [
@@ -43,6 +47,7 @@ AUTOPILOT_VERSION: Final[int] = mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION
 EKF_STATUS_REPORT: Final[int] = mavlink2.MAVLINK_MSG_ID_EKF_STATUS_REPORT
 HOME_POSITION: Final[int] = mavlink2.MAVLINK_MSG_ID_HOME_POSITION
 EXTENDED_SYS_STATE: Final[int] = mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
+GPS_GLOBAL_ORIGIN: Final[int] = mavlink2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN
 STREAMABLE = frozenset(
     {
         HEARTBEAT,
@@ -56,8 +61,9 @@ STREAMABLE = frozenset(
         HOME_POSITION,
         EXTENDED_SYS_STATE,
     }
+    | set(PX4_BUILDERS)
 )
-REQUESTABLE = STREAMABLE | {AUTOPILOT_VERSION}
+REQUESTABLE = STREAMABLE | {AUTOPILOT_VERSION, GPS_GLOBAL_ORIGIN}
 # REQUEST_DATA_STREAM stream ids (MAV_DATA_STREAM) -> messages, as ArduCopter groups them.
 STREAM_GROUPS: dict[int, frozenset[int]] = {
     mavlink2.MAV_DATA_STREAM_EXTENDED_STATUS: frozenset(
@@ -127,15 +133,20 @@ class Geo:
 
 
 class Streams:
-    """Message intervals for one link, in simulated seconds."""
+    """Message intervals for one link, in simulated seconds. ``defaults`` are (message id,
+    Hz, from s): each starts at that time of the vehicle's boot, or at once (``now_s``)
+    on a link opened later; HEARTBEAT is 1 Hz from ``heartbeat_from_s``."""
 
-    def __init__(self, defaults_hz: tuple[tuple[int, float], ...]) -> None:
-        self._defaults = {HEARTBEAT: 1.0, **dict(defaults_hz)}
+    def __init__(self, defaults: tuple[tuple[int, float, float], ...], now_s: float = 0.0,
+                 heartbeat_from_s: float = 0.0) -> None:
+        table = {HEARTBEAT: (1.0, heartbeat_from_s),
+                 **{msg_id: (hz, start) for msg_id, hz, start in defaults}}
+        self._defaults = {msg_id: hz for msg_id, (hz, _start) in table.items()}
         self._interval: dict[int, float] = {}
         self._due: dict[int, float] = {}
-        for msg_id, hz in self._defaults.items():
+        for msg_id, (hz, start) in table.items():
             self._interval[msg_id] = 1.0 / hz
-            self._due[msg_id] = 0.0
+            self._due[msg_id] = max(start, now_s)
 
     def interval_s(self, msg_id: int) -> float | None:
         return self._interval.get(msg_id)
@@ -173,6 +184,7 @@ class Telemetry:
         self._ap = autopilot
         self._pers = personality
         self._home = home
+        self._text_id = 0
 
     def build(self, msg_id: int, measured: MultirotorState) -> Any | None:
         """One message, or None if the vehicle would not send it now (no EKF yet)."""
@@ -200,7 +212,16 @@ class Telemetry:
             return _ENCODER.extended_sys_state_encode(
                 mavlink2.MAV_VTOL_STATE_UNDEFINED, ap.landed_state
             )
-        if not ap.ekf_ready:
+        px4_builder = PX4_BUILDERS.get(msg_id)
+        if px4_builder is not None:
+            ctx = Px4Context(ap.time_s, ap.armed, ap.landed_state, ap.mode.custom_mode,
+                             measured, self._home.alt_m, self._home.to_global(*p))
+            return px4_builder(ctx)
+        if msg_id == AUTOPILOT_VERSION:
+            return self.autopilot_version()
+        if msg_id == GPS_GLOBAL_ORIGIN:
+            return self.gps_global_origin() if ap.boot.home_set(ap.time_s) else None
+        if not ap.ekf_ready and not self._pers.is_px4:  # PX4 sends positions from boot
             return self._pre_ekf(msg_id, ms)
         lat, lon, alt_mm = self._home.to_global(*p)
         heading = math.degrees(measured.yaw_rad) % 360.0
@@ -225,9 +246,7 @@ class Telemetry:
                 speed, speed, round(heading) % 360, throttle, alt_mm / 1000.0, -v[2]
             )
         if msg_id == HOME_POSITION:
-            return self.home_position()
-        if msg_id == AUTOPILOT_VERSION:
-            return self.autopilot_version()
+            return self.home_position() if ap.boot.home_set(ap.time_s) else None
         return None
 
     def _pre_ekf(self, msg_id: int, ms: int) -> Any | None:
@@ -240,59 +259,45 @@ class Telemetry:
             )  # fmt: skip
         if msg_id == VFR_HUD:
             return _ENCODER.vfr_hud_encode(0.0, 0.0, 0, 0, 0.0, 0.0)
-        if msg_id == AUTOPILOT_VERSION:
-            return self.autopilot_version()
-        return None  # LOCAL_POSITION_NED and HOME_POSITION need a position estimate
+        if msg_id == HOME_POSITION and self._ap.boot.home_set(self._ap.time_s):
+            return self.home_position()
+        return None  # LOCAL_POSITION_NED needs a position estimate
 
     def heartbeat(self) -> Any:
         ap = self._ap
-        beh = ap.mode.behaviour
-        base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED
-        if self._pers.is_px4:
-            if beh is Behaviour.MANUAL or ap.mode.name == "POSCTL":
-                base |= mavlink2.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-            else:
-                base |= mavlink2.MAV_MODE_FLAG_AUTO_ENABLED | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
-        else:
-            base |= mavlink2.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-            if beh in (Behaviour.GUIDED, Behaviour.HOLD, Behaviour.RTL):
-                base |= mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
-        if ap.armed:
-            base |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
-        idle = ap.landed or not ap.armed
-        status = mavlink2.MAV_STATE_STANDBY if idle else mavlink2.MAV_STATE_ACTIVE
-        return _ENCODER.heartbeat_encode(
-            mavlink2.MAV_TYPE_QUADROTOR, self._pers.autopilot, base, ap.mode.custom_mode, status
-        )
+        return _ENCODER.heartbeat_encode(mavlink2.MAV_TYPE_QUADROTOR, self._pers.autopilot,
+                                         ap.base_mode, ap.mode.custom_mode, ap.system_status)
 
     def home_position(self) -> Any:
         lat, lon, alt_mm = self._home.to_global(0.0, 0.0, 0.0)
+        # ArduCopter sends a NaN attitude; PX4 the identity
+        q = quaternion(0.0, 0.0, 0.0) if self._pers.is_px4 else [math.nan] * 4
         return _ENCODER.home_position_encode(
-            lat, lon, alt_mm, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
-            round(self._ap.time_s * 1e6),
-        )  # fmt: skip
+            lat, lon, alt_mm, 0.0, 0.0, 0.0, q, 0.0, 0.0, 0.0, round(self._ap.time_s * 1e6),
+        )
+
+    def gps_global_origin(self) -> Any:
+        lat, lon, alt_mm = self._home.to_global(0.0, 0.0, 0.0)
+        return _ENCODER.gps_global_origin_encode(lat, lon, alt_mm, round(self._ap.time_s * 1e6))
 
     def autopilot_version(self) -> Any:
-        caps = (
-            mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-            | mavlink2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-            | mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-            | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-        )
-        if self._pers.is_px4:
-            caps |= mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-            version = (1 << 24) | (15 << 16) | (0 << 8) | 255  # 1.15.0 official
-        else:
-            caps |= mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
-            version = (4 << 24) | (7 << 16) | (0 << 8) | 0  # 4.7.0-dev
-        zeros8 = [0] * 8
+        ident = self._pers.identity
+        uid2 = ident.uid2 or _machine_serial()
         return _ENCODER.autopilot_version_encode(
-            caps, version, 0, 0, 0, zeros8, zeros8, zeros8, 0, 0, 0, [0] * 18
+            ident.capabilities, ident.flight_sw_version, ident.middleware_sw_version,
+            ident.os_sw_version, ident.board_version, list(ident.flight_custom_version),
+            list(ident.middleware_custom_version), [0] * 8, 0, 0, ident.uid, list(uid2),
         )
 
-    @staticmethod
-    def statustext(severity: int, text: str) -> Any:
-        return _ENCODER.statustext_encode(severity, text.encode("ascii", "replace")[:50])
+    def statustext(self, severity: int, text: str, chunked: bool = False) -> list[Any]:
+        """STATUSTEXT: cut at 50 characters (ArduPilot), or, ``chunked``, in 50-character
+        pieces with a shared id and chunk numbers (PX4)."""
+        raw = text.encode("ascii", "replace")
+        if not chunked or len(raw) <= 50:
+            return [_ENCODER.statustext_encode(severity, raw[:50])]
+        self._text_id = self._text_id % 65535 + 1
+        return [_ENCODER.statustext_encode(severity, raw[i:i + 50], self._text_id, n)
+                for n, i in enumerate(range(0, len(raw), 50))]
 
     @staticmethod
     def command_ack(command: int, result: int, sysid: int, compid: int) -> Any:
@@ -309,6 +314,21 @@ class Telemetry:
     @staticmethod
     def timesync(tc1: int, ts1: int) -> Any:
         return _ENCODER.timesync_encode(tc1, ts1)
+
+
+def _machine_serial() -> bytes:
+    """ArduPilot SITL's serial number (AUTOPILOT_VERSION.uid2): the first 17 characters
+    of /etc/machine-id (the hostname where there is none), NUL-terminated in 18 bytes -- the
+    same for every SITL instance on a machine, as for every simulated vehicle here."""
+    for path in ("/etc/machine-id", "/var/lib/dbus/machine-id"):
+        try:
+            with open(path, "rb") as f:
+                text = f.read(17).split(b"\n")[0]
+        except OSError:
+            continue
+        if text:
+            return text[:17].ljust(18, b"\0")
+    return socket.gethostname().encode("ascii", "replace")[:17].ljust(18, b"\0")
 
 
 def _cm(v_m_s: float) -> int:

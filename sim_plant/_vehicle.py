@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 import time
 from collections import Counter
 from collections.abc import Callable, Mapping
@@ -28,6 +29,7 @@ from sim_plant._autopilot import (
     PositionTarget,
     SetpointOutcome,
 )
+from sim_plant._boot import Boot, BootTimes
 from sim_plant._errors import SimConfigError
 from sim_plant._links import Link
 from sim_plant._personality import Personality
@@ -40,13 +42,22 @@ from sim_plant._telemetry import (
     Streams,
     Telemetry,
 )
-from sim_plant.mavlink_vocabulary import FORCE_DISARM, px4_custom_mode
+from sim_plant._telemetry_px4 import RawMessage
+from sim_plant.mavlink_vocabulary import EVENT, FORCE_DISARM, px4_custom_mode
 from sim_plant.multirotor import Multirotor, MultirotorParams, MultirotorState, Vec3
 
 __all__ = ["COUNT_NAMES", "Vehicle"]
 
 _LOG = logging.getLogger(__name__)
 COMPONENT_ID: Final = mavlink.MAV_COMP_ID_AUTOPILOT1
+#: ArduPilot SITL writes its console to its first serial port (TCP 5760) before MAVLink
+#: takes it: text a client meets at connect (the reference recorded it as non-MAVLink
+#: bytes; its words are not recorded -- these are ArduPilot's boot banner's)
+CONSOLE_BANNER: Final = b"\r\n\r\nInit ArduCopter V4.7.0-dev (90700977)\r\n\r\nFree RAM: 65536\r\n"
+TIMESYNC_PERIOD_S: Final = 10.0  # ArduPilot's TIMESYNC requests
+STATS_PERIOD_S: Final = 30.0  # ArduPilot saves STAT_RUNTIME (and STAT_FLTTIME) this often
+UNSOLICITED_INDEX: Final = 65535  # PARAM_VALUE.param_index of an announcement
+LEARNED_HOVER: Final = 0.3706  # MOT_THST_HOVER that SITL learned in the reference flight
 FORCE_ARM_ARDUPILOT = 2989.0  # param2 of COMPONENT_ARM_DISARM that skips ArduPilot's checks
 _LOCAL_FRAMES: Final = {  # frame -> is body frame
     mavlink.MAV_FRAME_LOCAL_NED: False,
@@ -93,7 +104,7 @@ class Vehicle:
         personality: Personality,
         sysid: int,
         home: Geo,
-        ekf_delay_s: float,
+        boot_times: BootTimes,
         model_params: MultirotorParams,
         initial_params: Mapping[str, float],
         signing_key: bytes | None,
@@ -106,8 +117,9 @@ class Vehicle:
             if reason is not None:
                 raise SimConfigError(f"--param {name}: {reason}")
         self.model = Multirotor(model_params)
+        self.boot = Boot(personality.boot, boot_times, home.alt_m)
         self.autopilot = Autopilot(
-            personality, self.params, self.model, ekf_delay_s, home.alt_m, self._broadcast_text
+            personality, self.params, self.model, self.boot, home.alt_m, self._broadcast_text
         )
         self.telemetry = Telemetry(self.autopilot, personality, home)
         self.counts: Counter[str] = Counter()
@@ -115,20 +127,35 @@ class Vehicle:
         self._links: list[Link] = []
         self._next_link_id = 0
         self._measured: MultirotorState | None = None
+        px4 = personality.is_px4
+        self._next_timesync = math.inf if px4 else TIMESYNC_PERIOD_S
+        self._next_stats = math.inf if px4 else STATS_PERIOD_S + 0.45
+        self._origin_due = personality.boot.heartbeat_from_s if px4 else math.inf
+        self._event_bursts = list(personality.boot.event_bursts)
+        self._event_seq = 0
+        self._mode = self.autopilot.mode
+        # what arrived when (simulated s): setpoints and commands handled, for observers
+        self.rx_setpoints = 0
+        self.rx_setpoint_s = 0.0
+        self.rx_commands = 0
+        self.rx_command_s = 0.0
 
     # -- links -----------------------------------------------------------------------
 
     def new_link(self, name: str, sender: Callable[[bytes], None]) -> Link:
+        pers = self.personality
         link = Link(
             name,
             self.sysid,
             sender,
             self._signing_key,
             self._next_link_id,
-            Streams(self.personality.default_rates_hz),
+            Streams(pers.default_streams, self.autopilot.time_s, pers.boot.heartbeat_from_s),
         )
         self._next_link_id += 1
         self._links.append(link)
+        if not pers.is_px4 and name.startswith("tcp:"):
+            link.send_raw(CONSOLE_BANNER)
         return link
 
     @property
@@ -143,14 +170,71 @@ class Vehicle:
 
     def step(self, dt_s: float) -> None:
         """Advance one physics step and send whatever streams are due."""
-        self.autopilot.tick(dt_s)
+        ap = self.autopilot
+        ap.tick(dt_s)
         self._measured = None
-        now = self.autopilot.time_s
+        now = ap.time_s
+        self._announce(now)
         for link in self._links:
             for msg_id in link.streams.due(now):
                 msg = self.telemetry.build(msg_id, self._measure())
                 if msg is not None:
                     link.send(msg)
+
+    def _announce(self, now: float) -> None:
+        """What the vehicle sends unasked besides its streams (see the personality)."""
+        ap = self.autopilot
+        for event in ap.events:
+            if event in ("home", "armed") and not self.personality.is_px4:
+                self._broadcast(self.telemetry.gps_global_origin())
+                self._broadcast(self.telemetry.home_position())
+            elif event == "disarmed" and not self.personality.is_px4:
+                if ap.total_flight_s > 0.0:
+                    self.params.set("MOT_THST_HOVER", LEARNED_HOVER)
+                self._broadcast(self._param_value("MOT_THST_HOVER", UNSOLICITED_INDEX))
+        ap.events.clear()
+        for notice in self.boot.notices_due(now):
+            if notice.value is not None:
+                self.params.set(notice.name, notice.value)
+            self._broadcast(self._param_value(notice.name, UNSOLICITED_INDEX))
+        if now >= self._next_timesync:
+            self._next_timesync += TIMESYNC_PERIOD_S
+            self._broadcast(self.telemetry.timesync(0, round(now * 1e9)))
+        if now >= self._next_stats:
+            self._next_stats += STATS_PERIOD_S
+            if ap.total_flight_s > 0.0:
+                self.params.set("STAT_FLTTIME", float(int(ap.total_flight_s)))
+                self._broadcast(self._param_value("STAT_FLTTIME", UNSOLICITED_INDEX))
+            self.params.set("STAT_RUNTIME", float(int(now)))
+            self._broadcast(self._param_value("STAT_RUNTIME", UNSOLICITED_INDEX))
+        if now >= self._origin_due:
+            self._origin_due = math.inf
+            self._broadcast(self.telemetry.gps_global_origin())
+        if self.personality.is_px4:
+            while self._event_bursts and self._event_bursts[0][0] <= now:
+                self._events(self._event_bursts.pop(0)[1])
+            if ap.mode is not self._mode:
+                self._events(4)  # PX4 tells a mode change in events too
+        elif ap.mode is not self._mode and now >= self.personality.boot.heartbeat_from_s:
+            self._broadcast(self.telemetry.heartbeat())  # ArduPilot: at once on a mode change
+        self._mode = ap.mode
+
+    def _events(self, count: int) -> None:
+        """PX4's EVENT messages (the events interface behind its STATUSTEXTs)."""
+        ms = round(self.autopilot.time_s * 1000.0)
+        for _ in range(count):
+            self._event_seq = (self._event_seq + 1) & 0xFFFF
+            payload = struct.pack("<IIHBBB40s", 0x10000 + self._event_seq, ms, self._event_seq,
+                                  0, 0, 0x66, bytes(40))
+            self._broadcast(RawMessage(EVENT, payload))
+
+    def _broadcast(self, msg: Any) -> None:
+        for link in self._links:
+            link.send(msg)
+
+    @property
+    def event_sequence(self) -> int:
+        return self._event_seq
 
     def _measure(self) -> MultirotorState:
         if self._measured is None:
@@ -205,6 +289,8 @@ class Vehicle:
     def _command_long(self, link: Link, msg: Any) -> None:
         if not self._for_me(msg.target_system, msg.target_component):
             return
+        self.rx_commands += 1
+        self.rx_command_s = self.autopilot.time_s
         p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
         self._ack(link, msg, msg.command, self._command(link, msg.command, p))
 
@@ -312,6 +398,8 @@ class Vehicle:
     def _position_target(self, link: Link, msg: Any) -> None:
         if not self._for_me(msg.target_system, msg.target_component):
             return
+        self.rx_setpoints += 1
+        self.rx_setpoint_s = self.autopilot.time_s
         decoded = _decode_target(msg, self.model.state, self.personality.is_px4)
         if decoded is None:
             self.counts["invalid_setpoint"] += 1
@@ -354,18 +442,21 @@ class Vehicle:
         for each in self._links:
             each.send(self._param_value(name))
 
-    def _param_value(self, name: str) -> Any:
+    def _param_value(self, name: str, index: int | None = None) -> Any:
         value, ptype = self.params.encode(name)
         count = len(self.params)
-        return self.telemetry.param_value(name, value, ptype, count, self.params.index(name))
+        at = self.params.index(name) if index is None else index
+        return self.telemetry.param_value(name, value, ptype, count, at)
 
     def _timesync(self, link: Link, msg: Any) -> None:
         if msg.tc1 == 0:
             link.send(self.telemetry.timesync(time.monotonic_ns(), msg.ts1))
 
     def _broadcast_text(self, severity: int, text: str) -> None:
-        for link in self._links:
-            link.send(self.telemetry.statustext(severity, text))
+        for msg in self.telemetry.statustext(severity, text, chunked=self.personality.is_px4):
+            self._broadcast(msg)
+        if self.personality.is_px4:
+            self._events(1)
 
     _HANDLERS: ClassVar[Mapping[str, Callable[[Vehicle, Link, Any], None]]] = {
         "COMMAND_LONG": _command_long,

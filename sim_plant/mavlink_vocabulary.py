@@ -17,6 +17,10 @@ own: ``from pymavlink.dialects.v20 import ardupilotmega as mavlink``, then
   logs and PX4's ``commander status`` print them.
 * MAVLink 2 signing timestamps count 10 µs units from 2015-01-01 00:00 UTC (the
   signing spec; pymavlink's ``setup_signing`` has the same epoch, inline).
+* Messages PX4 streams that pymavlink's dialects (2.4.x) do not define: their ids and
+  CRC extras from MAVLink's common.xml and development.xml (``UNKNOWN_8``, ``_380``,
+  ``_410``, ``_411`` to a pymavlink receiver, as the real PX4's are). CURRENT_MODE (436)
+  is in pymavlink's development dialect only.
 
 Nothing here has state; it imports nothing of ours.
 """
@@ -31,6 +35,12 @@ from pymavlink import mavutil
 
 __all__ = [
     "COPTER_MODES",
+    "CURRENT_EVENT_SEQUENCE",
+    "CURRENT_MODE",
+    "EVENT",
+    "EXTRA_MESSAGES",
+    "LINK_NODE_STATUS",
+    "TIME_ESTIMATE_TO_TARGET",
     "FORCE_DISARM",
     "PX4_AUTO_MODES",
     "PX4_MAIN_MODES",
@@ -48,6 +58,24 @@ __all__ = [
 SIGNING_EPOCH_S: Final = 1420070400
 #: param2 of MAV_CMD_COMPONENT_ARM_DISARM that disarms even in the air (ArduPilot and PX4)
 FORCE_DISARM: Final = 21196.0
+
+#: LINK_NODE_STATUS (development.xml)
+LINK_NODE_STATUS: Final = 8
+#: TIME_ESTIMATE_TO_TARGET (common.xml)
+TIME_ESTIMATE_TO_TARGET: Final = 380
+#: EVENT (common.xml)
+EVENT: Final = 410
+#: CURRENT_EVENT_SEQUENCE (common.xml)
+CURRENT_EVENT_SEQUENCE: Final = 411
+#: CURRENT_MODE (common.xml; pymavlink: the development dialect)
+CURRENT_MODE: Final = 436
+#: id -> (name, CRC extra) of the messages above that no pymavlink dialect defines
+EXTRA_MESSAGES: Final[Mapping[int, tuple[str, int]]] = MappingProxyType({
+    LINK_NODE_STATUS: ("LINK_NODE_STATUS", 117),
+    TIME_ESTIMATE_TO_TARGET: ("TIME_ESTIMATE_TO_TARGET", 232),
+    EVENT: ("EVENT", 160),
+    CURRENT_EVENT_SEQUENCE: ("CURRENT_EVENT_SEQUENCE", 106),
+})
 
 #: ArduCopter mode number -> name (pymavlink's table)
 COPTER_MODES: Final[Mapping[int, str]] = MappingProxyType(dict(mavutil.mode_mapping_acm))

@@ -17,14 +17,30 @@ Thrust and gravity are abstracted away: the airframe is a point mass whose veloc
 follows the commanded velocity through a first-order lag per axis (time constants
 ``tau_xy_s`` and ``tau_z_s``, discretised exactly so any ``dt_s`` is stable), with
 acceleration and velocity limits. An acceleration setpoint bypasses the lag and is
-integrated directly. Wind enters as a drag-like disturbance acceleration
+integrated directly.
+
+The response can be shaped after a real autopilot's (:mod:`sim_plant._tracking` holds
+the presets fitted to ArduCopter SITL and PX4 SIH): a dead time ``delay_s`` on every
+command; a second lag ``tau_pre_xy_s`` / ``tau_pre_z_s`` in front of the velocity loop
+(a smooth S-shaped step response); a steady-state gain ``gain_xy`` / ``gain_z`` below 1,
+part of it (``creep_xy``) reached only through a slow lag ``creep_tau_s`` (PX4 SIH's
+slow creep towards the commanded speed). The defaults (no delay, no second lag, gain 1)
+give the plain first-order lag.
+
+The velocity *estimate* (:attr:`Multirotor.estimate`, what an autopilot controls and
+reports) may be biased, as PX4 SIH's EKF is: a seeded Ornstein-Uhlenbeck bias per
+horizontal axis (``drift_std_m_s``, correlation ``drift_tau_s``) and a steady
+``sink_m_s`` downwards, while airborne. The velocity loop tracks the estimate, so the
+vehicle truly moves at the command plus the bias -- it drifts sideways and sinks while
+its reported velocity says it follows the command; a position loop (hold, land, goto)
+sees the drift in position and corrects it. Wind enters as a drag-like disturbance acceleration
 ``drag_per_s * (wind - v)`` that the velocity loop only partly rejects; gusts are an
 Ornstein-Uhlenbeck process. Sensor noise is added only by :meth:`Multirotor.measure`.
 A ground plane at ``z = ground_down_m`` stops descent; on the ground the vehicle does not
 slide. With motors disabled (disarmed) it falls at g until it reaches the ground.
 
-All randomness comes from two ``random.Random`` streams seeded from ``seed``, so a run is
-a deterministic function of the seed and the sequence of calls.
+All randomness comes from three ``random.Random`` streams seeded from ``seed``, so a run
+is a deterministic function of the seed and the sequence of calls.
 
 Threading: a :class:`Multirotor` is not thread-safe; one owner calls it.
 """
@@ -33,6 +49,7 @@ from __future__ import annotations
 
 import math
 import random
+from collections import deque
 from dataclasses import dataclass, field
 
 from sim_plant._errors import SimConfigError
@@ -87,6 +104,16 @@ class MultirotorParams:
     position_noise_std_m: float = 0.0
     velocity_noise_std_m_s: float = 0.0
     seed: int = 0
+    delay_s: float = 0.0
+    tau_pre_xy_s: float = 0.0
+    tau_pre_z_s: float = 0.0
+    gain_xy: float = 1.0
+    gain_z: float = 1.0
+    creep_xy: float = 0.0
+    creep_tau_s: float = 2.0
+    drift_std_m_s: float = 0.0
+    drift_tau_s: float = 10.0
+    sink_m_s: float = 0.0
 
     def __post_init__(self) -> None:
         positive = {
@@ -100,6 +127,10 @@ class MultirotorParams:
             "max_accel_z_m_s2": self.max_accel_z_m_s2,
             "max_yaw_rate_rad_s": self.max_yaw_rate_rad_s,
             "gust_tau_s": self.gust_tau_s,
+            "gain_xy": self.gain_xy,
+            "gain_z": self.gain_z,
+            "creep_tau_s": self.creep_tau_s,
+            "drift_tau_s": self.drift_tau_s,
         }
         for name, value in positive.items():
             if not (math.isfinite(value) and value > 0.0):
@@ -109,10 +140,22 @@ class MultirotorParams:
             "drag_per_s": self.drag_per_s,
             "position_noise_std_m": self.position_noise_std_m,
             "velocity_noise_std_m_s": self.velocity_noise_std_m_s,
+            "delay_s": self.delay_s,
+            "tau_pre_xy_s": self.tau_pre_xy_s,
+            "tau_pre_z_s": self.tau_pre_z_s,
+            "creep_xy": self.creep_xy,
+            "drift_std_m_s": self.drift_std_m_s,
         }
         for name, value in non_negative.items():
             if not (math.isfinite(value) and value >= 0.0):
                 raise SimConfigError(f"{name}: expected a finite value >= 0, found {value!r}")
+        if not (math.isfinite(self.sink_m_s) and abs(self.sink_m_s) <= 5.0):
+            raise SimConfigError(f"sink_m_s: expected a finite value in -5..5, found {self.sink_m_s!r}")
+        if self.delay_s > 2.0:
+            raise SimConfigError(f"delay_s: expected at most 2 s, found {self.delay_s!r}")
+        if self.creep_xy > self.gain_xy:
+            raise SimConfigError(f"creep_xy: expected at most gain_xy ({self.gain_xy}), "
+                                 f"found {self.creep_xy!r}")
         object.__setattr__(self, "wind_ned_m_s", _finite_vec(self.wind_ned_m_s, "wind_ned_m_s"))
         if isinstance(self.seed, bool) or not isinstance(self.seed, int):
             raise SimConfigError(f"seed: expected an integer, found {type(self.seed).__name__}")
@@ -186,7 +229,15 @@ class Multirotor:
         seeds = random.Random(self._p.seed)
         self._wind_rng = random.Random(seeds.getrandbits(64))
         self._noise_rng = random.Random(seeds.getrandbits(64))
+        self._drift_rng = random.Random(f"{self._p.seed}:drift")  # its own stream, by name
         self._gust: list[float] = [0.0, 0.0, 0.0]
+        # the response shaping: commands waiting out the dead time (due time, setpoint), the
+        # pre-lag and creep states, and the velocity estimate's bias
+        self._queue: deque[tuple[float, Setpoint]] = deque()
+        self._active: Setpoint = self._setpoint
+        self._pre: list[float] = [0.0, 0.0, 0.0]
+        self._creep: list[float] = [0.0, 0.0]
+        self._bias: list[float] = [0.0, 0.0, 0.0]
         if self._ground is not None and self._pos[2] > self._ground:
             self._pos = (self._pos[0], self._pos[1], self._ground)
 
@@ -200,17 +251,36 @@ class Multirotor:
         return self._snapshot(self._pos, self._vel)
 
     @property
+    def estimate(self) -> MultirotorState:
+        """The state as the vehicle's estimator has it: the true position, the true
+        velocity less the bias (no sensor noise). Equal to :attr:`state` without bias."""
+        b = self._bias
+        if b == [0.0, 0.0, 0.0] or self._touching_ground():
+            return self.state
+        v = self._vel
+        return self._snapshot(self._pos, (v[0] - b[0], v[1] - b[1], v[2] - b[2]))
+
+    @property
     def setpoint(self) -> Setpoint:
         return self._setpoint
 
     def command_velocity(self, velocity_ned_m_s: Vec3) -> None:
         """Track this NED velocity (m/s); components are clipped to the limits at step."""
-        self._setpoint = VelocitySetpoint(_finite_vec(velocity_ned_m_s, "velocity_ned_m_s"))
+        self._command(VelocitySetpoint(_finite_vec(velocity_ned_m_s, "velocity_ned_m_s")))
 
     def command_acceleration(self, acceleration_ned_m_s2: Vec3) -> None:
         """Apply this NED acceleration (m/s²), clipped to the acceleration limits."""
-        accel = _finite_vec(acceleration_ned_m_s2, "acceleration_ned_m_s2")
-        self._setpoint = AccelerationSetpoint(accel)
+        self._command(AccelerationSetpoint(
+            _finite_vec(acceleration_ned_m_s2, "acceleration_ned_m_s2")))
+
+    def _command(self, sp: Setpoint) -> None:
+        if sp == self._setpoint:
+            return
+        self._setpoint = sp
+        if self._p.delay_s > 0.0:
+            self._queue.append((self._time + self._p.delay_s, sp))
+        else:
+            self._active = sp
 
     def command_yaw(self, yaw_rad: float) -> None:
         """Turn to this heading (rad) through the yaw lag, at most the yaw-rate limit."""
@@ -229,7 +299,10 @@ class Multirotor:
         """Enable or cut the motors; cut motors in the air mean free fall."""
         self._motors = enabled
         if not enabled:
-            self._setpoint = VelocitySetpoint(_ZERO)
+            self._setpoint = self._active = VelocitySetpoint(_ZERO)
+            self._queue.clear()
+            self._pre = [0.0, 0.0, 0.0]
+            self._creep = [0.0, 0.0]
             self._yaw_target = self._yaw
 
     def step(self, dt_s: float) -> MultirotorState:
@@ -238,6 +311,9 @@ class Multirotor:
             raise SimConfigError(f"dt_s: expected a finite value > 0, found {dt_s!r}")
         v0 = self._vel
         on_ground = self._touching_ground()
+        queue = self._queue
+        while queue and queue[0][0] <= self._time + 1e-12:
+            self._active = queue.popleft()[1]
         if self._motors:
             accel = self._loop_acceleration(v0, dt_s)
             dist = self._wind_disturbance(v0, dt_s)
@@ -264,6 +340,10 @@ class Multirotor:
         self._vel = v1
         self._pos = pos
         self._time += dt_s
+        if self._motors and not self._touching_ground():
+            self._step_bias(dt_s)
+        elif self._bias[2]:
+            self._bias[2] = 0.0  # nothing sinks on the ground
         return self.state
 
     def measure(self) -> MultirotorState:
@@ -271,8 +351,9 @@ class Multirotor:
         p = self._p
         rng = self._noise_rng
         sp, sv = p.position_noise_std_m, p.velocity_noise_std_m_s
-        pos = self._pos
-        vel = self._vel
+        est = self.estimate
+        pos = est.position_ned_m
+        vel = est.velocity_ned_m_s
         if sp > 0.0:
             pos = (
                 pos[0] + rng.gauss(0.0, sp),
@@ -311,10 +392,13 @@ class Multirotor:
         )
 
     def _loop_acceleration(self, v0: Vec3, dt_s: float) -> Vec3:
-        sp = self._setpoint
+        sp = self._active
         if isinstance(sp, AccelerationSetpoint):
             return sp.acceleration_ned_m_s2
-        target = self._limit_velocity(sp.velocity_ned_m_s)
+        target = self._shape(self._limit_velocity(sp.velocity_ned_m_s), dt_s)
+        b = self._bias
+        if b != [0.0, 0.0, 0.0]:
+            target = (target[0] + b[0], target[1] + b[1], target[2] + b[2])
         k_xy = 1.0 - math.exp(-dt_s / self._p.tau_xy_s)
         k_z = 1.0 - math.exp(-dt_s / self._p.tau_z_s)
         return (
@@ -322,6 +406,37 @@ class Multirotor:
             (target[1] - v0[1]) * k_xy / dt_s,
             (target[2] - v0[2]) * k_z / dt_s,
         )
+
+    def _shape(self, cmd: Vec3, dt_s: float) -> Vec3:
+        """The velocity loop's reference for command ``cmd``: the pre-lag, the gains and the
+        creep (the identity with the default parameters)."""
+        p = self._p
+        pre = self._pre
+        for i, tau in ((0, p.tau_pre_xy_s), (1, p.tau_pre_xy_s), (2, p.tau_pre_z_s)):
+            pre[i] = pre[i] + (cmd[i] - pre[i]) * (1.0 - math.exp(-dt_s / tau)) if tau > 0.0 \
+                else cmd[i]
+        if self._touching_ground() and pre[2] > 0.0:
+            pre[2] = 0.0  # pressed into the ground: nothing to unwind when the climb comes
+        fast = p.gain_xy - p.creep_xy
+        if p.creep_xy > 0.0:
+            k = 1.0 - math.exp(-dt_s / p.creep_tau_s)
+            creep = self._creep
+            creep[0] += (cmd[0] - creep[0]) * k
+            creep[1] += (cmd[1] - creep[1]) * k
+            return (fast * pre[0] + p.creep_xy * creep[0], fast * pre[1] + p.creep_xy * creep[1],
+                    p.gain_z * pre[2])
+        return (fast * pre[0], fast * pre[1], p.gain_z * pre[2])
+
+    def _step_bias(self, dt_s: float) -> None:
+        """Advance the velocity estimate's bias (airborne only)."""
+        p = self._p
+        b = self._bias
+        if p.drift_std_m_s > 0.0:
+            decay = math.exp(-dt_s / p.drift_tau_s)
+            spread = p.drift_std_m_s * math.sqrt(1.0 - decay * decay)
+            b[0] = b[0] * decay + spread * self._drift_rng.gauss(0.0, 1.0)
+            b[1] = b[1] * decay + spread * self._drift_rng.gauss(0.0, 1.0)
+        b[2] = p.sink_m_s
 
     def _wind_disturbance(self, v0: Vec3, dt_s: float) -> Vec3:
         p = self._p

@@ -90,11 +90,18 @@ class VehicleSnapshot:
     armed: bool
     landed: bool
     ekf_ready: bool
+    booted: bool
+    system_status: int
+    failsafe: bool
     position_ned_m: Vec3
     velocity_ned_m_s: Vec3
     yaw_rad: float
     links: int
     counts: BadInputCounts
+    setpoints_received: int = 0  # SET_POSITION_TARGET_LOCAL_NED for this vehicle, so far
+    last_setpoint_s: float = 0.0  # simulated time the newest of them arrived
+    commands_received: int = 0  # COMMAND_LONG for this vehicle, so far
+    last_command_s: float = 0.0
 
 
 class _State(Enum):
@@ -122,6 +129,7 @@ class VehicleSim:
         self._transport: Transport | None = None
         self._vehicle: Vehicle | None = None
         self.endpoints: tuple[Endpoint, ...] = ()
+        self.pushing: tuple[Endpoint, ...] = ()
 
     def __enter__(self) -> VehicleSim:
         self.start()
@@ -170,14 +178,16 @@ class VehicleSim:
             PERSONALITIES[cfg.personality],
             cfg.resolved_sysid,
             cfg.home,
-            cfg.ekf_delay_s,
-            cfg.model,
+            cfg.boot_times,
+            cfg.resolved_model,
             dict(cfg.params),
             cfg.signing_key,
         )
-        self._transport = Transport(cfg.resolved_listen, vehicle.new_link, vehicle.closed_link)
+        self._transport = Transport(cfg.resolved_listen, vehicle.new_link, vehicle.closed_link,
+                                    cfg.resolved_push)
         self._vehicle = vehicle
         self.endpoints = tuple(self._transport.bound)
+        self.pushing = tuple(self._transport.pushing)
         self._publish()
         self._state = _State.RUNNING
         self._thread = threading.Thread(
@@ -238,11 +248,18 @@ class VehicleSim:
             armed=ap.armed,
             landed=ap.landed,
             ekf_ready=ap.ekf_ready,
+            booted=ap.booted,
+            system_status=ap.system_status,
+            failsafe=ap.failsafe,
             position_ned_m=s.position_ned_m,
             velocity_ned_m_s=s.velocity_ned_m_s,
             yaw_rad=s.yaw_rad,
             links=v.link_count,
             counts=counts,
+            setpoints_received=v.rx_setpoints,
+            last_setpoint_s=v.rx_setpoint_s,
+            commands_received=v.rx_commands,
+            last_command_s=v.rx_command_s,
         )
         with self._cond:
             self._snapshot = snap
@@ -253,8 +270,15 @@ class VehicleSim:
         assert vehicle is not None and transport is not None
         dt_s = 1.0 / self.config.physics_rate_hz
         speedup = self.config.speedup
-        wall0 = time.monotonic()
         try:
+            # ArduPilot SITL boots only once its first client has connected (SERIAL0 is
+            # "tcp:0:wait"): the vehicle's clock starts then, as the reference's did.
+            while self.config.waits_for_client and not vehicle.link_count \
+                    and not self._stop.is_set():
+                for link, data in transport.poll(0.05):
+                    vehicle.receive(link, data)
+                transport.flush()
+            wall0 = time.monotonic()
             while not self._stop.is_set():
                 target_s = (time.monotonic() - wall0) * speedup
                 batch_end = time.monotonic() + _BATCH_WALL_S
@@ -302,7 +326,10 @@ class Fleet:
                 Endpoint(e.scheme, e.host, e.port + 10 * k if e.port else 0) for e in base.listen
             )
             sysid = base.sysid + k if base.sysid is not None else None
-            out.append(replace(base, instance=base.instance + k, sysid=sysid, listen=listen))
+            push = None if base.push is None else tuple(
+                Endpoint(e.scheme, e.host, e.port + k) for e in base.push)  # PX4: +1 each
+            out.append(replace(base, instance=base.instance + k, sysid=sysid, listen=listen,
+                               push=push))
         return out
 
     def __enter__(self) -> Fleet:
@@ -352,6 +379,8 @@ def main(argv: list[str] | None = None) -> int:
         with _stop_on_signals(stop), Fleet(configs) as fleet:
             for sim in fleet.sims:
                 where = " ".join(str(e) for e in sim.endpoints)
+                if sim.pushing:
+                    where += ", sending to " + " ".join(str(e) for e in sim.pushing)
                 print(
                     f"vehicle-sim: sysid {sim.sysid} ({sim.config.personality}) listening on {where}"
                 )

@@ -1,9 +1,13 @@
 """corral vehicle-sim over real sockets on 127.0.0.1, driven by pymavlink (and MAVSDK).
 
 Every simulator here listens on port 0 (a free port), runs 20x faster than the wall
-clock and gets its EKF position estimate after 2 simulated seconds. Tests wait on
-MAVLink messages or on :meth:`VehicleSim.wait_for`, never on sleeps; every wait has a
-wall-clock bound. Rates and durations are checked in simulated time (``time_boot_ms``).
+clock, boots as its autopilot does (ArduCopter: BOOT until 2.45 s) and gets its EKF
+position estimate after 2 simulated seconds (or once booted). These tests check the
+protocol and the autopilot's logic, so they fly the ``ideal`` tracking model (a plain
+first-order lag: exact figures); tests/integration/test_conformance.py checks the fitted
+models against the real autopilots. Tests wait on MAVLink messages or on
+:meth:`VehicleSim.wait_for`, never on sleeps; every wait has a wall-clock bound. Rates and
+durations are checked in simulated time (``time_boot_ms``).
 """
 
 from __future__ import annotations
@@ -98,12 +102,14 @@ class Gcs:
         self.mav.command_long_send(target, 1, command, 0, *p)
         return self.recv("COMMAND_ACK", lambda m: m.command == command)
 
-    def command_text(self, command: int, *params: float) -> tuple[str, Any]:
-        """Send COMMAND_LONG that the vehicle explains: its STATUSTEXT comes before the ack."""
+    def command_text(self, command: int, *params: float) -> tuple[list[str], Any]:
+        """Send COMMAND_LONG that the vehicle explains: its STATUSTEXTs (all that came
+        between sending and the ack, the vehicle's other news too) and the ack."""
         p = [*params, *[0.0] * (7 - len(params))]
+        seen = len(self.texts)
         self.mav.command_long_send(1, 1, command, 0, *p)
-        text = self.recv("STATUSTEXT").text
-        return text, self.recv("COMMAND_ACK", lambda m: m.command == command)
+        ack = self.recv("COMMAND_ACK", lambda m: m.command == command)
+        return self.texts[seen:], ack
 
     def stream(self, msg_id: int, hz: float) -> None:
         assert self.command(511, msg_id, 1e6 / hz).result == ACCEPTED
@@ -130,6 +136,8 @@ def config(**overrides: Any) -> SimConfig:
         "listen": (ANY_TCP, ANY_UDP),
         "speedup": SPEEDUP,
         "ekf_delay_s": EKF_DELAY_S,
+        "tracking": "ideal",
+        "push": (),  # PX4 would push to 127.0.0.1:14540, where another run may listen
     }
     return SimConfig(**{**base, **overrides})
 
@@ -200,12 +208,16 @@ def test_default_ports_follow_arducopter_sitl() -> None:
 
 
 def test_streams_only_heartbeats_until_asked(sim: VehicleSim, gcs: Gcs) -> None:
+    """ArduCopter streams HEARTBEAT alone; what else comes is news (texts, parameters it
+    changed, TIMESYNC requests, home and origin once set), as the real one sends."""
     ready(sim)
     first = gcs.recv("HEARTBEAT")
     gcs.recv("HEARTBEAT")
     gcs.recv("HEARTBEAT")  # two simulated seconds of traffic after the first
     kinds = {m.get_type() for m in gcs._queue} | {first.get_type()}
-    assert kinds <= {"HEARTBEAT"}
+    assert kinds <= {"HEARTBEAT", "STATUSTEXT", "PARAM_VALUE", "TIMESYNC", "HOME_POSITION",
+                     "GPS_GLOBAL_ORIGIN", "BAD_DATA"}
+    assert "LOCAL_POSITION_NED" not in kinds and "ATTITUDE" not in kinds
 
 
 def test_local_position_streams_at_50hz_in_simulated_time(sim: VehicleSim, gcs: Gcs) -> None:
@@ -247,9 +259,15 @@ def test_request_data_stream_position_group(sim: VehicleSim, gcs: Gcs) -> None:
     assert (pos.lat / 1e7, pos.lon / 1e7, pos.alt / 1000) == pytest.approx((lat, lon, alt))
 
 
-def test_statustext_comes_unrequested(gcs: Gcs) -> None:
-    text, ack = gcs.command_text(400, 1)  # refused before the EKF is ready
-    assert (text, ack.result) == ("PreArm: Need Position Estimate", FAILED)
+def test_statustext_comes_unrequested(sim: VehicleSim, gcs: Gcs) -> None:
+    """Boot news comes unasked, in ArduCopter SITL's words and order; the console text SITL
+    writes to its first port before MAVLink takes it arrives first, as bad data."""
+    gcs.recv("STATUSTEXT", lambda m: m.text == "Calibrating barometer")
+    texts, ack = gcs.command_text(400, 1)  # refused while booting
+    assert ack.result == FAILED and "Arm: Need Alt Estimate" in texts
+    gcs.recv("STATUSTEXT", lambda m: m.text == "ArduPilot Ready")
+    assert gcs.texts[:2] == ["RCInput: decoding UDP (Pulses)", "Calibrating barometer"]
+    assert sim.snapshot().booted
 
 
 def test_pymavlink_mavutil_sees_an_arducopter(
@@ -281,21 +299,23 @@ def test_pymavlink_mavutil_sees_an_arducopter(
 
 
 def test_arming_is_refused_until_the_ekf_has_a_position(sim: VehicleSim, gcs: Gcs) -> None:
-    gcs.command(176, 1, GUIDED)
     assert gcs.command(400, 1).result == FAILED
     ready(sim)
+    assert gcs.command(176, 1, GUIDED).result == ACCEPTED
     gcs.stream(193, 5)
     assert gcs.recv("EKF_STATUS_REPORT").flags & 0x18 == 0x18  # horizontal position ok
     assert gcs.command(400, 1).result == ACCEPTED
     assert gcs.recv("HEARTBEAT", lambda m: m.base_mode & 128).custom_mode == GUIDED
 
 
-@pytest.mark.parametrize("mode", [LAND, RTL, 17])
-def test_arming_is_refused_in_modes_that_cannot_arm(sim: VehicleSim, gcs: Gcs, mode: int) -> None:
+@pytest.mark.parametrize(("mode", "name"), [(LAND, "LAND"), (RTL, "RTL"), (17, "BRAKE")])
+def test_arming_is_refused_in_modes_that_cannot_arm(
+    sim: VehicleSim, gcs: Gcs, mode: int, name: str
+) -> None:
     ready(sim)
     assert gcs.command(176, 1, mode).result == ACCEPTED
-    text, ack = gcs.command_text(400, 1)
-    assert (text, ack.result) == ("Arm: Mode not armable", FAILED)
+    texts, ack = gcs.command_text(400, 1)
+    assert ack.result == FAILED and f"Arm: {name} mode not armable" in texts
 
 
 def test_set_mode_message_is_acknowledged(gcs: Gcs) -> None:
@@ -400,7 +420,8 @@ def test_land_descends_and_disarms_after_touchdown(sim: VehicleSim, gcs: Gcs) ->
     assert gcs.command(176, 1, LAND).result == ACCEPTED
     mid = gcs.position(lambda m: -m.z < 2.0)
     assert mid.vz == pytest.approx(0.5, abs=0.05)  # LAND_SPEED below LAND_ALT_LOW
-    assert gcs.recv("STATUSTEXT").text == "Disarming motors"
+    gcs.recv("STATUSTEXT", lambda m: m.text == "Disarming motors")
+    assert any(t.startswith("SIM Hit ground at 0.5") for t in gcs.texts)
     hb = gcs.recv("HEARTBEAT")
     assert hb.base_mode & 128 == 0 and hb.custom_mode == LAND
     assert gcs.position().z == pytest.approx(0.0, abs=0.01)
@@ -436,30 +457,42 @@ def test_fence_breach_switches_to_rtl(sim: VehicleSim, gcs: Gcs) -> None:
 # -- parameters ---------------------------------------------------------------------------
 
 
+def _named(name: str) -> Callable[[Any], bool]:
+    return lambda m: m.param_id == name
+
+
 def test_param_read_by_name_and_index(gcs: Gcs) -> None:
     gcs.mav.param_request_read_send(1, 1, b"GUID_TIMEOUT", -1)
-    msg = gcs.recv("PARAM_VALUE")
-    assert (msg.param_id, msg.param_value, msg.param_type) == ("GUID_TIMEOUT", 3.0, 9)
+    msg = gcs.recv("PARAM_VALUE", _named("GUID_TIMEOUT"))
+    assert (msg.param_value, msg.param_type) == (3.0, 9)
     gcs.mav.param_request_read_send(1, 1, b"", msg.param_index)
-    assert gcs.recv("PARAM_VALUE").param_id == "GUID_TIMEOUT"
+    assert gcs.recv("PARAM_VALUE", lambda m: m.param_index == msg.param_index)
 
 
 def test_param_set_changes_guid_timeout(gcs: Gcs) -> None:
     gcs.mav.param_set_send(1, 1, b"GUID_TIMEOUT", 1.5, 9)
-    assert gcs.recv("PARAM_VALUE").param_value == 1.5
+    assert gcs.recv("PARAM_VALUE", _named("GUID_TIMEOUT")).param_value == 1.5
 
 
 def test_param_set_out_of_range_is_refused(gcs: Gcs) -> None:
     gcs.mav.param_set_send(1, 1, b"MAV_SYSID", 300, 4)
-    assert gcs.recv("STATUSTEXT").text.startswith("Param set refused")
-    assert gcs.recv("PARAM_VALUE").param_value == 1.0
+    assert gcs.recv("STATUSTEXT", lambda m: m.text.startswith("Param set refused"))
+    assert gcs.recv("PARAM_VALUE", _named("MAV_SYSID")).param_value == 1.0
+
+
+def test_unsolicited_parameters_are_announced_with_index_65535(gcs: Gcs) -> None:
+    """ArduCopter announces parameters it sets itself (sensor ids, calibrations) unasked,
+    with param_index 65535, as the real one does at boot."""
+    msg = gcs.recv("PARAM_VALUE", _named("INS_GYROFFS_X"))
+    assert msg.param_index == 65535 and msg.param_type == 9
 
 
 def test_param_list_sends_every_parameter(gcs: Gcs) -> None:
     gcs.mav.param_request_list_send(1, 1)
-    first = gcs.recv("PARAM_VALUE")
+    first = gcs.recv("PARAM_VALUE", lambda m: m.param_index != 65535)
     names = {first.param_id} | {
-        gcs.recv("PARAM_VALUE").param_id for _ in range(first.param_count - 1)
+        gcs.recv("PARAM_VALUE", lambda m: m.param_index != 65535).param_id
+        for _ in range(first.param_count - 1)
     }
     assert {"GUID_TIMEOUT", "MAV_SYSID", "FENCE_RADIUS", "FENCE_ALT_MAX"} <= names
     assert len(names) == first.param_count
@@ -683,6 +716,9 @@ def test_cli_subprocess_serves_and_exits_cleanly_on_sigterm() -> None:
         ["--param", "GUID_TIMEOUT=99"],
         ["--param", "NOT_A_PARAM=1"],
         ["--instance", "-1"],
+        ["--tracking", "perfect"],
+        ["--push", "tcp:127.0.0.1:14540"],
+        ["--ekf-delay", "-1"],
     ],
 )
 def test_cli_bad_arguments_give_one_line_and_exit_2(
@@ -758,7 +794,7 @@ def test_px4_offboard_loss_switches_to_position_mode(px4: tuple[VehicleSim, Gcs]
     gcs.stream(32, 10)
     last = follow(gcs, _climb_and_arm_after(gcs, 3, mode=True), lambda m: -m.z > 2.0)
     assert gcs.recv("HEARTBEAT", lambda m: m.custom_mode == PX4_POSCTL)
-    assert "Failsafe: offboard lost, switching to Position" in gcs.texts
+    assert "Failsafe activated\t" in gcs.texts
     after = gcs.position()
     # The last setpoint went out right after the message before ``last`` (100 ms earlier).
     assert after.time_boot_ms - (last.time_boot_ms - 100) >= 1000  # COM_OF_LOSS_T
@@ -773,7 +809,10 @@ def test_px4_takeoff_and_land(px4: tuple[VehicleSim, Gcs]) -> None:
     gcs.position(lambda m: -m.z > 2.4)  # MIS_TAKEOFF_ALT 2.5 m
     assert gcs.recv("HEARTBEAT", lambda m: m.custom_mode == PX4_HOLD)
     assert gcs.command(176, 1, 4, 6).result == ACCEPTED  # AUTO.LAND
-    assert gcs.recv("HEARTBEAT", lambda m: m.base_mode & 128 == 0).custom_mode == 0x06040000
+    assert gcs.recv("HEARTBEAT", lambda m: m.custom_mode == 0x06040000)
+    gcs.recv("STATUSTEXT", lambda m: m.text == "Disarmed by landing\t")
+    # then Hold (AUTO.LOITER), disarmed, as PX4 SITL reports after AUTO.LAND
+    assert gcs.recv("HEARTBEAT", lambda m: m.base_mode & 128 == 0).custom_mode == PX4_HOLD
 
 
 def test_px4_params_use_bytewise_integers(px4: tuple[VehicleSim, Gcs]) -> None:
