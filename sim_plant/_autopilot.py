@@ -57,11 +57,17 @@ _ON_GROUND: Final[int] = mavlink.MAV_LANDED_STATE_ON_GROUND
 _IN_AIR: Final[int] = mavlink.MAV_LANDED_STATE_IN_AIR
 _TAKING_OFF: Final[int] = mavlink.MAV_LANDED_STATE_TAKEOFF
 _LANDING: Final[int] = mavlink.MAV_LANDED_STATE_LANDING
-_F = mavlink
-_CUSTOM, _STAB, _GUIDED_F, _AUTO_F, _MANUAL_F, _ARMED_F = (
-    _F.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, _F.MAV_MODE_FLAG_STABILIZE_ENABLED,
-    _F.MAV_MODE_FLAG_GUIDED_ENABLED, _F.MAV_MODE_FLAG_AUTO_ENABLED,
-    _F.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED, _F.MAV_MODE_FLAG_SAFETY_ARMED)
+_CUSTOM: Final[int] = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+_STAB: Final[int] = mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+_GUIDED_F: Final[int] = mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+_AUTO_F: Final[int] = mavlink.MAV_MODE_FLAG_AUTO_ENABLED
+_MANUAL_F: Final[int] = mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+_ARMED_F: Final[int] = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+_BOOT: Final[int] = mavlink.MAV_STATE_BOOT
+_UNINIT: Final[int] = mavlink.MAV_STATE_UNINIT
+_STANDBY: Final[int] = mavlink.MAV_STATE_STANDBY
+_ACTIVE: Final[int] = mavlink.MAV_STATE_ACTIVE
+_CRITICAL: Final[int] = mavlink.MAV_STATE_CRITICAL
 #: PX4 COM_OBL_RC_ACT -> the mode it falls back to (6 terminate and 7 disarm: none)
 _OBL_MODES: Final = {0: "POSCTL", 1: "ALTCTL", 2: "MANUAL", 3: "AUTO.RTL", 4: "AUTO.LAND",
                      5: "AUTO.LOITER"}
@@ -168,14 +174,13 @@ class Autopilot(Guidance):
         """HEARTBEAT.system_status. ArduCopter: BOOT while booting, ACTIVE flying, else
         STANDBY. PX4: ACTIVE armed (CRITICAL in a failsafe), STANDBY when its pre-flight
         checks pass, UNINIT when not (booting, OFFBOARD without setpoints)."""
-        m = mavlink
         if not self._pers.is_px4:
             if not self.booted:
-                return m.MAV_STATE_BOOT
-            return m.MAV_STATE_ACTIVE if self.armed and not self.landed else m.MAV_STATE_STANDBY
+                return _BOOT
+            return _ACTIVE if self.armed and not self.landed else _STANDBY
         if self.armed:
-            return m.MAV_STATE_CRITICAL if self.failsafe else m.MAV_STATE_ACTIVE
-        return m.MAV_STATE_STANDBY if not self._arm_refusal() else m.MAV_STATE_UNINIT
+            return _CRITICAL if self.failsafe else _ACTIVE
+        return _STANDBY if not self._arm_refusal() else _UNINIT
 
     def params_changed(self) -> None:
         self._limits = self._pers.limits(self._params)

@@ -408,6 +408,11 @@ PX4 = Personality(
         ParamSpec("MPC_LAND_SPEED", ParamType.REAL32, 0.7, 0.6, 4.0),
         ParamSpec("MPC_LAND_ALT2", ParamType.REAL32, 5.0, 0.0, 150.0),
         ParamSpec("RTL_RETURN_ALT", ParamType.REAL32, 60.0, 0.0, 150.0),
+        # announced unasked at boot, as PX4 SITL does (sim_plant._boot)
+        ParamSpec("CAL_BARO0_ID", ParamType.INT32, 6620172, 0, 2**31 - 1),
+        ParamSpec("CAL_BARO0_OFF", ParamType.REAL32, 4.8828125, -1e6, 1e6),
+        ParamSpec("CAL_BARO0_PRIO", ParamType.INT32, 50, -1, 100),
+        ParamSpec("COM_FLIGHT_UUID", ParamType.INT32, 6, 0, 2**31 - 1),
     ),
     encoding=ParamEncoding.BYTEWISE,
     sysid_param="MAV_SYS_ID",

@@ -46,7 +46,7 @@ class RawMessage(mavlink2.MAVLink_message):  # type: ignore[misc]
     def __init__(self, msg_id: int, payload: bytes) -> None:
         name, self._crc_extra = EXTRA_MESSAGES[msg_id]
         super().__init__(msg_id, name)
-        self._fieldnames = []
+        self._fieldnames: list[str] = []
         self._raw = payload
 
     def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
@@ -80,7 +80,7 @@ class Px4Context:
 
 
 def _pressure_hpa(alt_amsl_m: float) -> float:
-    return SEA_LEVEL_HPA * (1.0 - 2.25577e-5 * alt_amsl_m) ** 5.25588
+    return float(SEA_LEVEL_HPA * (1.0 - 2.25577e-5 * alt_amsl_m) ** 5.25588)
 
 
 def _altitude(c: Px4Context) -> Any:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 from types import MappingProxyType
-from typing import Final
+from typing import Any, Final
 
 from sim_plant._errors import SimConfigError
 from sim_plant.multirotor import MultirotorParams
@@ -57,7 +57,7 @@ def tracking_params(name: str, base: MultirotorParams) -> MultirotorParams:
     if model is None:
         raise SimConfigError(f"tracking: expected one of {', '.join(TRACKING_MODELS)}, "
                              f"found {name!r}")
-    fields = dict(model)
+    fields: dict[str, Any] = dict(model)
     if "velocity_noise_std_m_s" in fields:
         fields["velocity_noise_std_m_s"] = max(fields["velocity_noise_std_m_s"],
                                                base.velocity_noise_std_m_s)

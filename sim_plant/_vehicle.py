@@ -196,7 +196,9 @@ class Vehicle:
         for notice in self.boot.notices_due(now):
             if notice.value is not None:
                 self.params.set(notice.name, notice.value)
-            self._broadcast(self._param_value(notice.name, UNSOLICITED_INDEX))
+            # ArduPilot announces with index 65535; PX4 with the parameter's own
+            index = None if self.personality.is_px4 else UNSOLICITED_INDEX
+            self._broadcast(self._param_value(notice.name, index))
         if now >= self._next_timesync:
             self._next_timesync += TIMESYNC_PERIOD_S
             self._broadcast(self.telemetry.timesync(0, round(now * 1e9)))

@@ -89,6 +89,8 @@ class Probe:
         self.link = _Link(sim, udp)
         self.m = self.link.mav
         self.sp_log: list[tuple[int, float]] = []  # (setpoints handled, vehicle time)
+        self._stream_t: float | None = None  # the newest time_boot_ms received (probe time)
+        self._sent_t = 0.0  # when we last sent something (probe time)
         self.R: dict[str, Any] = {"profile": profile, "events": []}
         self.log: list[tuple[float, str, int, int, float | None]] = []
         self.detail: dict[str, list[dict[str, Any]]] = {k: [] for k in KEEP}
@@ -106,6 +108,22 @@ class Probe:
     def now(self) -> float:
         t0 = self.st["t0"]
         return self.vehicle_s() - (t0 if t0 is not None else 0.0)
+
+    def stamp(self, x: Any) -> float:
+        """When the vehicle sent ``x``: by the newest ``time_boot_ms`` in the stream before
+        it (PX4 stamps 100 a second), but not before what we sent last, nor after now; a
+        busy machine that reads late then does not move what it reads."""
+        now = self.now()
+        t0 = self.st["t0"]
+        tb = getattr(x, "time_boot_ms", None)
+        if t0 is None:
+            return now
+        if tb is not None:
+            self._stream_t = min(tb / 1000.0 - t0, now)
+            return self._stream_t
+        if self._stream_t is not None and now - self._stream_t < 0.5:
+            return max(self._stream_t, self._sent_t)
+        return now
 
     # -- probe.py, with vehicle time ----------------------------------------------------
 
@@ -160,7 +178,7 @@ class Probe:
             if time.monotonic() > self.wall_deadline:
                 raise TimeoutError("probe timeline over its wall-time limit")
             for x in self.link.read(0.001):
-                self.handle(x, self.now())
+                self.handle(x, self.stamp(x))
             snap = self.sim.snapshot()
             if not self.sp_log or snap.setpoints_received != self.sp_log[-1][0]:
                 self.sp_log.append((snap.setpoints_received, snap.last_setpoint_s))
@@ -195,6 +213,7 @@ class Probe:
         params = [*p, *[0.0] * (7 - len(p))]
         t_send = self.now()
         handled = self.sim.snapshot().commands_received
+        self._sent_t = t_send
         self.m.command_long_send(self.st["tgt"] or 1, 1, c, 0, *params)
 
         def fin() -> bool:
@@ -256,6 +275,7 @@ class Probe:
 
     def param_read(self, name: str) -> None:
         t_send = self.now()
+        self._sent_t = t_send
         self.m.param_request_read_send(self.st["tgt"] or 1, 1, name.encode(), -1)
 
         def got() -> bool:

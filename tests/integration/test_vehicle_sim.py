@@ -182,6 +182,10 @@ def follow(gcs: Gcs, send: Callable[[Any], None], until: Callable[[Any], bool]) 
     raise TimeoutError(f"condition not met within {WAIT_S} s")
 
 
+def _named(name: str) -> Callable[[Any], bool]:
+    return lambda m: m.param_id == name
+
+
 # -- identity and streams ----------------------------------------------------------------
 
 
@@ -446,7 +450,7 @@ def test_scripted_guided_takeoff_velocity_leg_land(sim: VehicleSim, gcs: Gcs) ->
 def test_fence_breach_switches_to_rtl(sim: VehicleSim, gcs: Gcs) -> None:
     for name, value in (("FENCE_RADIUS", 30.0), ("FENCE_ENABLE", 1.0)):
         gcs.mav.param_set_send(1, 1, name.encode(), value, 9)
-        assert gcs.recv("PARAM_VALUE").param_value == value
+        assert gcs.recv("PARAM_VALUE", _named(name)).param_value == value
     fly_to(gcs, sim, 5.0)
     follow(gcs, lambda _: gcs.setpoint(VEL_ONLY, v=(8.0, 0.0, 0.0)), lambda m: m.x > 31.0)
     assert gcs.recv("HEARTBEAT", lambda m: m.custom_mode == RTL)
@@ -455,10 +459,6 @@ def test_fence_breach_switches_to_rtl(sim: VehicleSim, gcs: Gcs) -> None:
 
 
 # -- parameters ---------------------------------------------------------------------------
-
-
-def _named(name: str) -> Callable[[Any], bool]:
-    return lambda m: m.param_id == name
 
 
 def test_param_read_by_name_and_index(gcs: Gcs) -> None:
@@ -503,7 +503,7 @@ def test_initial_param_from_config() -> None:
         client = Gcs(sim.endpoint("tcp"))
         try:
             client.mav.param_request_read_send(1, 1, b"GUID_TIMEOUT", -1)
-            assert client.recv("PARAM_VALUE").param_value == 1.0
+            assert client.recv("PARAM_VALUE", _named("GUID_TIMEOUT")).param_value == 1.0
         finally:
             client.close()
 
@@ -818,7 +818,7 @@ def test_px4_takeoff_and_land(px4: tuple[VehicleSim, Gcs]) -> None:
 def test_px4_params_use_bytewise_integers(px4: tuple[VehicleSim, Gcs]) -> None:
     _, gcs = px4
     gcs.mav.param_request_read_send(1, 1, b"MAV_SYS_ID", -1)
-    msg = gcs.recv("PARAM_VALUE")
+    msg = gcs.recv("PARAM_VALUE", _named("MAV_SYS_ID"))
     raw = msg.get_msgbuf()[10:14]  # param_value is the first payload field
     assert (int.from_bytes(raw, "little"), msg.param_type) == (1, 6)
 
