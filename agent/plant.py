@@ -131,7 +131,12 @@ class VehiclePlant(Plant, Protocol):
         ...
 
     def hold(self, reason: str) -> None:
-        """Stop following :meth:`apply` and hold where it is, for the rest of the run."""
+        """Stop following :meth:`apply` and hold where it is (until :meth:`resume`)."""
+        ...
+
+    def resume(self, reason: str) -> str | None:
+        """A held plant follows :meth:`apply` again (an operator's command): None once it
+        is under way (it does not wait), else why it was refused."""
         ...
 
     def land(self, reason: str) -> None:

@@ -97,15 +97,19 @@ def operator_commands(fid: str, vehicle: VehiclePlant, inbox: Inbox,
     """Act on operator commands at once (called by the follower's loop at least once a
     control period, also while it waits for the clock)."""
     for cmd in inbox.take_commands():
-        emit(VehicleEvent(fid, time.time_ns(), "command",
-                          f"{cmd.action} from {cmd.source} (sent {cmd.stamp_ns} ns)"))
         reason = f"operator {cmd.action} ({cmd.source})"
+        refused: str | None = None
         if cmd.action == "hold":
             vehicle.hold(reason)
         elif cmd.action == "land":
             vehicle.land(reason)
+        elif cmd.action == "resume":
+            refused = vehicle.resume(reason)
         else:
             vehicle.kill(reason)
+        emit(VehicleEvent(fid, time.time_ns(), "command",
+                          f"{cmd.action} from {cmd.source} (sent {cmd.stamp_ns} ns)"
+                          + (f"; refused: {refused}" if refused else "")))
 
 
 def wait_start(inbox: Inbox, poll: Poll | None = None) -> ClockTick:

@@ -3,7 +3,8 @@ MAVLink bridge say about a vehicle follower.
 
 * :class:`Lifecycle` -- a vehicle follower's states in the order of a normal flight, and
   :data:`TRANSITIONS`, the steps between them a bridge may take (each published as a
-  ``corral/<swarm>/lifecycle/<id>`` record, so a session holds every one).
+  ``corral/<swarm>/lifecycle/<id>`` record, so a session holds every one), and
+  :data:`ONLY_BY`, those only one procedure may take (held -> engaged: resume).
 * :func:`wall_limit_s` -- a limit given in vehicle seconds (the scenario's timeouts) as
   wall seconds on a simulator running ``speed`` times faster than the wall clock.
 """
@@ -13,7 +14,7 @@ from __future__ import annotations
 import enum
 from typing import Final
 
-__all__ = ["FLYING", "TRANSITIONS", "Lifecycle", "wall_limit_s"]
+__all__ = ["FLYING", "ONLY_BY", "TRANSITIONS", "Lifecycle", "wall_limit_s"]
 
 
 class Lifecycle(enum.Enum):
@@ -37,9 +38,15 @@ TRANSITIONS: Final[dict[Lifecycle, frozenset[Lifecycle]]] = {
     Lifecycle.AIRBORNE: frozenset({Lifecycle.ENGAGED, Lifecycle.HOLDING, Lifecycle.LANDING,
                                    Lifecycle.DONE}),
     Lifecycle.ENGAGED: frozenset({Lifecycle.HOLDING, Lifecycle.LANDING, Lifecycle.DONE}),
-    Lifecycle.HOLDING: frozenset({Lifecycle.LANDING, Lifecycle.DONE}),
+    Lifecycle.HOLDING: frozenset({Lifecycle.ENGAGED, Lifecycle.LANDING, Lifecycle.DONE}),
     Lifecycle.LANDING: frozenset({Lifecycle.DONE}),
     Lifecycle.DONE: frozenset(),
+}
+#: the transitions only one procedure may take: (from, to) -> the procedure. A held
+#: follower goes back to engaged only through ``resume`` (an operator's command), never by
+#: itself.
+ONLY_BY: Final[dict[tuple[Lifecycle, Lifecycle], str]] = {
+    (Lifecycle.HOLDING, Lifecycle.ENGAGED): "resume",
 }
 #: the states in which the vehicle may be off the ground
 FLYING: Final = frozenset({Lifecycle.ARMED, Lifecycle.AIRBORNE, Lifecycle.ENGAGED,

@@ -61,7 +61,7 @@ Reason = Literal["initial", "event", "periodic", "heartbeat"]
 ClockPhase = Literal["trigger", "update", "start", "stop"]
 AckPhase = Literal["hello", "trigger", "done"]
 EventKind = Literal["fence", "failsafe", "command", "warning", "statustext", "exit"]
-Action = Literal["land", "hold", "kill"]
+Action = Literal["land", "hold", "kill", "resume"]
 LIFECYCLE_STATES: Final = tuple(s.value for s in _Lifecycle)  # agent.vehicle's, in flight order
 if TYPE_CHECKING:  # to mypy a str; msgspec checks it against the enum's values
     LifecycleState = str
@@ -192,8 +192,9 @@ class VehicleEvent(_Record, frozen=True):
 
 
 class Command(_Record, frozen=True):
-    """An operator's ``land``, ``hold`` (stop and keep holding) or ``kill`` (disarm at
-    once, even in the air) for follower ``agent_id``."""
+    """An operator's ``land``, ``hold`` (stop and keep holding), ``kill`` (disarm at
+    once, even in the air) or ``resume`` (a held follower back to engaged) for follower
+    ``agent_id``."""
     agent_id: Id
     stamp_ns: Count
     action: Action

@@ -321,15 +321,20 @@ class Autopilot:
             if result == _ACCEPTED and self.link.wait(
                     lambda vw: vw.heartbeat is not None and vw.heartbeat.armed,
                     self.wall(2.0, 1.5)):
+                # ArduCopter reverts a mode set while it boots when it is ready: armed then
+                # in its boot mode, it is asked again (a mode may change while armed)
+                self.ensure_mode(self.dialect.offboard, self.wall(10.0, floor=3.0))
                 return
             if time.monotonic() > deadline:
                 raise PlantError(f"{self.name}: vehicle did not arm in {timeout_s:g} s "
                                  f"({_describe(result)}{self._said()})")
             time.sleep(self.wall(1.0, floor=0.2))
 
-    def take_off(self, altitude_m: float, timeout_s: float) -> None:
+    def take_off(self, altitude_m: float, timeout_s: float,
+                 taken: Callable[[], str] = lambda: "") -> None:
         """Climb to ``altitude_m``: ArduPilot with MAV_CMD_NAV_TAKEOFF in GUIDED, PX4 on
-        the velocity setpoints the plant's watch streams. Blocks until there."""
+        the velocity setpoints the plant's watch streams. Blocks until there, or until
+        ``taken()`` says why the vehicle is no longer ours (PlantError either way)."""
         alt = altitude_m
         deadline = time.monotonic() + self.wall(timeout_s, floor=5.0)
         if self.dialect.takeoff_command:
@@ -345,9 +350,12 @@ class Autopilot:
             # NAV_TAKEOFF's altitude is above home, the EKF origin's may differ: either will do
             local = vw.position_ned_m is not None and -vw.position_ned_m[2] >= alt - tol
             home = vw.relative_alt_m is not None and vw.relative_alt_m >= alt - tol
-            return local or (home and by_home)
+            return local or (home and by_home) or bool(taken())
 
-        if not self.link.wait(up, deadline - time.monotonic()):
+        reached = self.link.wait(up, deadline - time.monotonic())
+        if taken():
+            raise PlantError(f"{self.name}: take-off abandoned: {taken()}")
+        if not reached:
             with self.link.cond:
                 p = self.link.view.position_ned_m
             at = f" (at {-p[2]:.1f} m)" if p is not None else ""

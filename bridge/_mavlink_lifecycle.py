@@ -8,7 +8,8 @@ without blocking and the I/O thread's watch; :class:`~bridge.mavlink.MavlinkPlan
 procedures the follower's loop runs (connect, prepare, engage, apply, finish, close).
 
 Every transition is published (``corral/<swarm>/lifecycle/<id>``, a lifecycle record) and
-kept in :attr:`PlantBase.transitions`; one that ``TRANSITIONS`` does not allow raises
+kept in :attr:`PlantBase.transitions`; one that ``TRANSITIONS`` does not allow, or that
+``ONLY_BY`` keeps for another procedure (held -> engaged: resume), raises
 :class:`LifecycleError`. The state is guarded by ``_lock`` (reentrant): the follower's loop
 and the link's I/O thread both change it.
 """
@@ -23,7 +24,7 @@ import time
 from agent.errors import PlantError
 from agent.plant import PlantPort
 from agent.scenario import FollowerSpec, VehicleSpec
-from agent.vehicle import TRANSITIONS, Lifecycle, wall_limit_s
+from agent.vehicle import ONLY_BY, TRANSITIONS, Lifecycle, wall_limit_s
 from agent.wire import EventKind, VehicleEvent
 from agent.wire import LifecycleChange as LifecycleRecord
 from bridge._mavlink_autopilot import Autopilot, Dialect
@@ -74,6 +75,11 @@ class PlantBase:
         self._pending: tuple[str, int, float, float] | None = None  # what, mode, first, last
         self._silent = False
         self._hands_off = ""  # why the bridge no longer commands anything (a pilot took over)
+        # the mode the vehicle should be in since (monotonic) the bridge saw it confirmed;
+        # None while the bridge is changing it. Another mode after that: taken away.
+        self._expected: tuple[int, float] | None = None
+        self._armed_since: float | None = None  # armed confirmed; disarmed after that: taken
+        self._resume_reason = ""
         self._last_apply = 0.0
         self._read_locals = 0  # the LOCAL_POSITION_NED count when state() last read one
         self._engaged_at = 0.0
@@ -110,7 +116,7 @@ class PlantBase:
             self._warned.add(key)
             self._emit_event("warning", detail)
 
-    def _go(self, new: Lifecycle, reason: str = "") -> None:
+    def _go(self, new: Lifecycle, reason: str = "", by: str = "") -> None:
         with self._lock:
             old = self.state_
             if new is old:
@@ -118,6 +124,10 @@ class PlantBase:
             if new not in TRANSITIONS[old]:
                 raise LifecycleError(f"{self.id}: lifecycle {old.value} -> {new.value} is not a "
                                      f"transition (allowed: {sorted(s.value for s in TRANSITIONS[old])})")
+            only = ONLY_BY.get((old, new))
+            if only is not None and by != only:
+                raise LifecycleError(f"{self.id}: lifecycle {old.value} -> {new.value} is "
+                                     f"only taken by {only}")
             self.state_ = new
             self.transitions.append((new, reason))
         _log.info("%s: %s -> %s%s", self.id, old.value, new.value, f" ({reason})" if reason else "")

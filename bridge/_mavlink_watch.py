@@ -3,18 +3,25 @@
 :meth:`PlantWatch.hold`, :meth:`~PlantWatch.land` and :meth:`~PlantWatch.kill` are what a
 failsafe, an operator's command or leaving the run calls, from any thread and without
 waiting: they send the mode (or the disarm) once and leave the rest to the watch.
+:meth:`~PlantWatch.resume` takes a held vehicle back to the offboard mode (an operator's
+command), refused unless it is still in the hold mode the bridge put it in, armed and
+airborne; the follower is engaged again once a HEARTBEAT confirms the mode.
 
 The watch is :meth:`PlantWatch._tick`, run by the link's I/O thread every link tick
 (:class:`~bridge._mavlink_link.MavLink`'s ``on_tick``; it must not block). It
 
 * streams hold setpoints (zero velocity towards the hold point) while the vehicle needs a
   stream: PX4 before and in OFFBOARD, and any vehicle until it confirms a hold or land mode;
-* resends an unconfirmed hold or land mode, and a kill, once a vehicle second, until a
-  HEARTBEAT confirms it;
+* resends an unconfirmed hold, land or resumed offboard mode, and a kill, once a vehicle
+  second, until a HEARTBEAT confirms it (a resume not confirmed in 5 vehicle seconds is
+  given up: the vehicle holds);
 * stops all commanding when telemetry is silent for ``telemetry_timeout_s``;
 * holds the vehicle when ``apply`` stops coming (the follower's loop stalled);
-* lets go when the vehicle leaves the offboard mode (a pilot or the autopilot's own
-  failsafe took it): the bridge commands nothing more;
+* lets go when the vehicle leaves the mode the bridge put it in (a pilot, or the
+  autopilot's own failsafe: PX4's offboard loss, ArduPilot's) or disarms on its own, from
+  arming on: the bridge commands nothing more, ever, and says so (a ``failsafe`` event). A
+  vehicle that the failsafe landed and disarmed and that then reports OFFBOARD again (as
+  PX4 does) stays let go: the bridge never re-arms or re-enters a mode by itself;
 * forwards the vehicle's STATUSTEXTs as events and publishes
   :class:`~agent.wire.VehicleState` at ``telemetry_hz``.
 
@@ -24,12 +31,19 @@ It shares the plant's state with the follower's loop under ``_lock``.
 from __future__ import annotations
 
 import time
+from typing import Final
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from agent.vehicle import FLYING, Lifecycle
 from agent.wire import VehicleEvent, VehicleState
 from bridge._mavlink_lifecycle import PlantBase
+from bridge._mavlink_link import Heartbeat
 
 __all__ = ["PlantWatch"]
+
+_ON_GROUND: Final[int] = mavlink.MAV_LANDED_STATE_ON_GROUND
+AIRBORNE_M = 0.5  # a resume needs the vehicle at least this high (and not landed)
 
 
 class PlantWatch(PlantBase):
@@ -47,8 +61,13 @@ class PlantWatch(PlantBase):
             self._begin_mode("hold")
 
     def land(self, reason: str) -> None:
-        """Start landing where it is (LAND / AUTO.LAND); :meth:`finish` waits for it."""
+        """Start landing where it is (LAND / AUTO.LAND); :meth:`finish` waits for it. A
+        vehicle someone else took is left to them."""
         with self._lock:
+            if self._hands_off:
+                self._warn_once("land-hands-off", f"not landing ({reason}): the vehicle is "
+                                                  f"left to the pilot ({self._hands_off})")
+                return
             if self.state_ in (Lifecycle.CONNECTING, Lifecycle.READY):
                 self._go(Lifecycle.DONE, reason)
                 return
@@ -57,6 +76,55 @@ class PlantWatch(PlantBase):
                 return
             self._go(Lifecycle.LANDING, reason)
             self._begin_mode("land")
+
+    def resume(self, reason: str) -> str | None:
+        """Take a held vehicle back to the offboard mode, without blocking: None once under
+        way (ENGAGED when a HEARTBEAT confirms it), else why it was refused."""
+        with self._lock:
+            refused = self._resume_refusal()
+            if refused is not None:
+                self._emit_event("warning", f"resume refused: {refused}")
+                return refused
+            ap = self.autopilot
+            assert ap is not None
+            pos, _v = self._position()
+            self._hold_point = pos
+            self._stream = True  # PX4 takes OFFBOARD only on a setpoint stream already there
+            self._expected = None
+            now = time.monotonic()
+            if not ap.dialect.stream_first:
+                ap.send_mode(ap.dialect.offboard, True)
+            # (PX4: the first request goes out a vehicle second into the stream)
+            self._pending = ("resume", ap.dialect.offboard, now, now)
+            self._resume_reason = reason
+            return None
+
+    def _resume_refusal(self) -> str | None:
+        """Why a resume is refused now (under ``_lock``), or None."""
+        if self.state_ is not Lifecycle.HOLDING:
+            return f"not holding (lifecycle {self.state_.value})"
+        if self._hands_off:
+            return f"the vehicle is left to the pilot ({self._hands_off})"
+        if self._silent:
+            return "vehicle telemetry lost"
+        ap = self.autopilot
+        assert ap is not None and self._link is not None
+        with self._link.cond:
+            vw = self._link.view
+            hb, landed, pos = vw.heartbeat, vw.landed_state, vw.position_ned_m
+        expected = self._expected
+        if self._pending is not None or expected is None:
+            return "the hold is not confirmed yet"
+        if hb is None or not ap.dialect.same_mode(hb.custom_mode, expected[0]):
+            now_in = ap.dialect.mode_name(hb.custom_mode) if hb is not None else "unknown"
+            return (f"the vehicle is in {now_in}, not the {ap.dialect.mode_name(expected[0])} "
+                    f"the bridge commanded")
+        if not hb.armed:
+            return "the vehicle is disarmed"
+        on_ground = landed == _ON_GROUND or (pos is not None and -pos[2] < AIRBORNE_M)
+        if on_ground:
+            return "the vehicle is not airborne"
+        return None
 
     def kill(self, reason: str) -> None:
         """Disarm at once, in the air too (MAV_CMD_COMPONENT_ARM_DISARM, param2 21196)."""
@@ -75,6 +143,7 @@ class PlantWatch(PlantBase):
         ap = self.autopilot
         assert ap is not None
         mode = ap.dialect.hold if what == "hold" else ap.dialect.land
+        self._expected = None  # changing it: the watch waits for the confirmation
         _m, armed, _n = ap.heartbeat_mode()
         if not self._silent:
             pos, _v = self._position()
@@ -122,17 +191,49 @@ class PlantWatch(PlantBase):
                 if stalled > self._w(max(5 * self.dt_s, 1.0)):
                     self._emit_event("failsafe", f"no controller output for {stalled:.2f} s")
                     self.hold(f"controller silent for {stalled:.2f} s")
-                elif (hb is not None and vw.heartbeat_wall > self._engaged_at + 0.05
-                      and not ap.dialect.same_mode(hb.custom_mode, ap.dialect.offboard)):
-                    name = ap.dialect.mode_name(hb.custom_mode)
-                    self._emit_event("failsafe", f"vehicle left {ap.dialect.mode_name(ap.dialect.offboard)}"
-                                                 f" for {name} (pilot or autopilot failsafe); "
-                                                 f"no longer commanding")
-                    self._hands_off = f"mode taken: {name}"
-                    self._go(Lifecycle.HOLDING, self._hands_off)
+            if hb is not None and not self._silent and not self._hands_off:
+                self._watch_taken(hb, vw.heartbeat_wall)
         if now >= self._next_state_pub:
             self._next_state_pub = now + 1.0 / (self.vehicle.telemetry_hz * self.port.speed)
             self._publish_state(age)
+
+    def _watch_taken(self, hb: Heartbeat, beat_wall: float) -> None:
+        """Let go of a vehicle that disarmed, or left the mode the bridge had it in, on its
+        own (under ``_lock``; see the module docstring)."""
+        ap = self.autopilot
+        assert ap is not None
+        state = self.state_
+        if state not in (Lifecycle.ARMED, Lifecycle.AIRBORNE, Lifecycle.ENGAGED,
+                         Lifecycle.HOLDING, Lifecycle.LANDING):
+            return
+        name = ap.dialect.mode_name(hb.custom_mode)
+        if (not hb.armed and self._armed_since is not None and state is not Lifecycle.LANDING
+                and beat_wall > self._armed_since + 0.05):
+            self._let_go(f"disarmed by the vehicle, in {name}", Lifecycle.DONE)
+            return
+        expected = self._expected
+        if expected is None or beat_wall <= expected[1] + 0.05 \
+                or ap.dialect.same_mode(hb.custom_mode, expected[0]):
+            return
+        was = ap.dialect.mode_name(expected[0])
+        self._emit_event("failsafe", f"vehicle left {was} for {name} (pilot or autopilot "
+                                     f"failsafe); no longer commanding")
+        to = Lifecycle.HOLDING if state in (Lifecycle.AIRBORNE, Lifecycle.ENGAGED,
+                                            Lifecycle.HOLDING) else Lifecycle.DONE
+        self._let_go(f"mode taken: {name}", to)
+
+    def _let_go(self, why: str, to: Lifecycle) -> None:
+        """From now on the bridge commands nothing (under ``_lock``)."""
+        self._hands_off = why
+        self._stream = False
+        self._pending = None
+        self._expected = None
+        if why.startswith("disarmed"):
+            self._emit_event("failsafe", f"vehicle {why}; no longer commanding")
+        if to is Lifecycle.DONE:
+            self._go(to, f"left to the pilot ({why})")
+        else:
+            self._go(to, why)
 
     def _pending_tick(self, now: float, hb: object) -> None:
         """Resend an unconfirmed hold/land mode (or kill) once a vehicle second (under _lock)."""
@@ -154,6 +255,18 @@ class PlantWatch(PlantBase):
         if ap.dialect.same_mode(beat.custom_mode, mode) and self.link.view.heartbeat_wall > first:
             self._pending = None
             self._stream = False
+            self._expected = (mode, now)
+            if what == "resume":
+                self._last_apply = self._engaged_at = now
+                self._go(Lifecycle.ENGAGED, self._resume_reason, by="resume")
+            return
+        if what == "resume" and now - first > self._w(5.0, 2.0):
+            self._pending = None
+            self._stream = False
+            hold = ap.dialect.hold
+            self._expected = (hold, now) if ap.dialect.same_mode(beat.custom_mode, hold) else None
+            self._emit_event("warning", f"resume not confirmed in {now - first:.1f} s; "
+                                        f"still holding")
             return
         if now - last > self._w(1.0, 0.3):
             ap.send_mode(mode, beat.armed)

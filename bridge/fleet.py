@@ -1,15 +1,18 @@
-"""Operator commands to a flying swarm: ``corral fleet land|hold|kill|status``.
+"""Operator commands to a flying swarm: ``corral fleet land|hold|kill|resume|status``.
 
 A command is a :class:`~agent.wire.Command` record published on
 ``corral/<swarm>/cmd/<id>`` for each follower named (default: every follower of the
 scenario). Each vehicle follower acts on it within one control period: ``hold`` stops and
-holds where it is for the rest of the run (BRAKE / Hold), ``land`` lands where it is,
-``kill`` disarms at once, in the air too (an emergency stop: the vehicle falls).
+holds where it is (BRAKE / Hold), ``resume`` takes a held follower back to its controller
+(GUIDED / OFFBOARD), ``land`` lands where it is, ``kill`` disarms at once, in the air too
+(an emergency stop: the vehicle falls).
 
 :func:`send_commands` publishes them; :class:`CommandWatch` waits until every
 follower's ``event/<id>`` says it acted (its ``command`` event), so the CLI can report who
-did not answer. :class:`StatusWatch` listens to the followers' ``vehicle/<id>``,
-``lifecycle/<id>`` and ``telemetry/<id>`` records for ``corral fleet status``.
+did not answer, and who refused (``resume``: a held follower goes back to engaged, unless
+its vehicle has left the hold mode, disarmed or landed). :class:`StatusWatch` listens to
+the followers' ``vehicle/<id>``, ``lifecycle/<id>`` and ``telemetry/<id>`` records for
+``corral fleet status``.
 """
 
 from __future__ import annotations
@@ -57,6 +60,7 @@ class CommandWatch:
     def __init__(self, bus: Bus, swarm: str, followers: Sequence[str]) -> None:
         self.pending = set(followers)
         self.acted: dict[str, int] = {}  # follower -> stamp_ns of its command event
+        self.refused: dict[str, str] = {}  # follower -> why it refused
         self._cond = threading.Condition()
         self._sub = bus.subscribe(f"corral/{swarm}/event/*", self._on_event)
 
@@ -70,6 +74,9 @@ class CommandWatch:
                 if rec.agent_id in self.pending:
                     self.pending.discard(rec.agent_id)
                     self.acted[rec.agent_id] = rec.stamp_ns
+                    _done, _sep, why = rec.detail.partition("; refused: ")
+                    if why:
+                        self.refused[rec.agent_id] = why
                     self._cond.notify_all()
 
     def wait(self, timeout_s: float) -> set[str]:

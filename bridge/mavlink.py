@@ -9,14 +9,17 @@ each transition published (``corral/<swarm>/lifecycle/<id>``) and so recorded::
                 (HEARTBEAT.autopilot 3 ArduPilot, 12 PX4), AUTOPILOT_VERSION uid asked,
                 telemetry requested with MAV_CMD_SET_MESSAGE_INTERVAL (ACKs checked)
     READY       telemetry flowing, position known in the swarm frame
-    ARMED       prepare(): no other follower claims this vehicle (sysid, uid); ArduPilot:
+    ARMED       prepare(): no other follower claims this vehicle (sysid); ArduPilot:
                 GUIDED (confirmed from HEARTBEAT.custom_mode), arm; PX4: setpoints
                 streamed first, then OFFBOARD, then arm; the mode re-asserted before each
     AIRBORNE    ArduPilot: MAV_CMD_NAV_TAKEOFF; PX4: velocity setpoints up; at altitude
     ENGAGED     engage(): the controller's u goes out every period as a setpoint
-    HOLDING     hold(): BRAKE / Hold (AUTO.LOITER), zero velocity streamed until confirmed
+    HOLDING     hold(): BRAKE / Hold (AUTO.LOITER), zero velocity streamed until confirmed;
+                resume() (an operator's) back to ENGAGED once GUIDED / OFFBOARD is confirmed;
+                or let go: the vehicle left the mode it was put in (a pilot, a failsafe)
     LANDING     land(): LAND / AUTO.LAND, confirmed from HEARTBEAT
-    DONE        disarmed on the ground, refused, killed, or closed
+    DONE        disarmed on the ground, refused, killed, closed, or let go: the vehicle
+                disarmed on its own (the bridge never re-arms it)
 
 Every mode change is confirmed from a HEARTBEAT that follows the COMMAND_ACK, not from
 the ACK alone. Commands are saturated per axis and kept inside the companion-side
@@ -158,14 +161,19 @@ class MavlinkPlant(PlantWatch, VehiclePlant):
         if ap.dialect.stream_first:  # PX4: >= 2 Hz of setpoints before OFFBOARD can arm
             time.sleep(self._w(1.0, floor=0.3))
         ap.arm(v.arm_timeout_s)
-        self._go(Lifecycle.ARMED)
+        with self._lock:
+            now = time.monotonic()
+            self._armed_since = now  # from here on, a vehicle that disarms or leaves the
+            self._expected = (ap.dialect.offboard, now)  # offboard mode does so on its own
+            self._go(Lifecycle.ARMED)
         try:
             pos, _vel = self._position()
             with self._lock:  # PX4 climbs on the setpoints streamed towards it
                 self._hold_point = (pos[0], pos[1], -self.altitude_m)
-            ap.take_off(self.altitude_m, v.takeoff_timeout_s)
+            ap.take_off(self.altitude_m, v.takeoff_timeout_s, lambda: self._hands_off)
         except PlantError as exc:
-            self.land(f"take-off failed: {exc}")
+            if not self._hands_off:  # a vehicle someone else took is left to them
+                self.land(f"take-off failed: {exc}")
             raise
         self._go(Lifecycle.AIRBORNE, f"at {-self._position()[0][2]:.1f} m")
 
@@ -177,7 +185,10 @@ class MavlinkPlant(PlantWatch, VehiclePlant):
         for fid, peer in sorted(self.port.peers().items()):
             if fid == self.id:
                 continue
-            if peer.sysid == sysid or (self.uid and peer.uid == self.uid):
+            # One vehicle has one sysid: the same sysid is the refusal. A uid alone is not:
+            # SITL builds share theirs (ArduPilot's is the machine's id, PX4's a constant), so
+            # a swarm of simulated vehicles has one uid; it only says more about a clash.
+            if peer.sysid == sysid:
                 same = " (the same autopilot uid: both followers point at one vehicle)" \
                     if self.uid and peer.uid == self.uid else ""
                 raise PlantError(f"{self.id}: sysid {sysid} is also {fid}'s vehicle{same}; "

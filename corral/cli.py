@@ -321,8 +321,10 @@ def cmd_fleet(args: argparse.Namespace) -> int:
         send_commands(bus, sc.swarm, ids, args.action)
         silent = watch.wait(args.timeout)
     for fid in ids:
-        print(f"{fid}: {args.action} " + ("not acknowledged" if fid in silent else "acknowledged"))
-    return 1 if silent else 0
+        outcome = ("not acknowledged" if fid in silent else
+                   f"refused: {watch.refused[fid]}" if fid in watch.refused else "acknowledged")
+        print(f"{fid}: {args.action} {outcome}")
+    return 1 if silent or watch.refused else 0
 
 
 def cmd_swarm(args: argparse.Namespace) -> int:
@@ -448,10 +450,10 @@ def _parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_swarm)
 
     p = sub.add_parser("fleet", help="operator command to vehicle followers: land, hold, "
-                       "kill; or their status", description="Reaches the swarm of the "
-                       "scenario's name that corral swarm runs on this machine; with Zenoh "
+                       "kill, resume; or their status", description="Reaches the swarm of "
+                       "the scenario's name that corral swarm runs on this machine; with Zenoh "
                        "flags, goes where they say.")
-    p.add_argument("action", choices=("land", "hold", "kill", "status"))
+    p.add_argument("action", choices=("land", "hold", "kill", "resume", "status"))
     scenario_args(p)
     p.add_argument("--id", action="append", metavar="ID", help="follower (default: all)")
     p.add_argument("--timeout", type=float, default=5.0, metavar="S",

@@ -2,8 +2,8 @@
 
 :class:`Tap` is a TCP relay between a bridge and a simulated vehicle on 127.0.0.1: it
 decodes what the bridge sends (so a test can check what was commanded, and in which
-order), and can mute the vehicle (telemetry silent), swallow a bridge message, or forge a
-vehicle message. Every wait has a wall-clock bound; nothing sleeps to synchronise.
+order), and can mute the vehicle (telemetry silent), cut the bridge off (the vehicle hears
+nothing), swallow a bridge message, or forge a vehicle message. Every wait has a wall-clock bound; nothing sleeps to synchronise.
 """
 
 from __future__ import annotations
@@ -55,6 +55,7 @@ class Tap:
         self.sent: list[Sent] = []
         self.cond = threading.Condition()
         self.mute = threading.Event()  # drop everything the vehicle says
+        self.cut = threading.Event()  # drop everything the bridge says (recorded as swallowed)
         self.swallow: Callable[[Any], bool] | None = None  # drop a bridge message (once)
         self.on_swallow: Callable[[Any], list[Any]] | None = None  # forged replies
         self._parser = mavlink2.MAVLink(None)
@@ -111,6 +112,9 @@ class Tap:
             kind = msg.get_type()
             if kind == "BAD_DATA":
                 continue
+            if self.cut.is_set():
+                self._record(msg, swallowed=True)
+                continue
             if self.swallow is not None and self.swallow(msg):
                 self.swallow = None
                 for forged in (self.on_swallow(msg) if self.on_swallow else []):
@@ -127,10 +131,10 @@ class Tap:
             self.sent.append(Sent(time.monotonic(), msg.get_type(), fields))
             self.cond.notify_all()
 
-    def commands(self, command: int) -> list[Sent]:
+    def commands(self, command: int, after: float = 0.0) -> list[Sent]:
         with self.cond:
             return [s for s in self.sent if s.type == "COMMAND_LONG"
-                    and s.fields["command"] == command]
+                    and s.fields["command"] == command and s.wall > after]
 
     def setpoints(self, after: float = 0.0) -> list[Sent]:
         with self.cond:
@@ -176,7 +180,8 @@ def follower(sc: Scenario, fid: str = "F1") -> FollowerSpec:
 
 @contextlib.contextmanager
 def vehicle(spec: FollowerSpec, personality: str = "arducopter", sysid: int = 1,
-            speed: float = SPEED) -> Iterator[VehicleSim]:
+            speed: float = SPEED, params: tuple[tuple[str, float], ...] = ()
+            ) -> Iterator[VehicleSim]:
     """A simulated vehicle at ``spec``'s start, on a free TCP port.
 
     PX4's COM_OF_LOSS_T (1 s) is 0.1 s of wall time at the tests' 10x: a stall of this VM
@@ -186,6 +191,7 @@ def vehicle(spec: FollowerSpec, personality: str = "arducopter", sysid: int = 1,
     config = sim_config(spec, sysid, 0, speed, 1.0, personality)
     if personality == "px4":
         config = replace(config, params=(*config.params, ("COM_OF_LOSS_T", 5.0)))
+    config = replace(config, params=(*config.params, *params))
     with VehicleSim(config) as sim:
         yield sim
 

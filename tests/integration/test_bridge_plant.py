@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
@@ -20,8 +20,9 @@ import pytest
 from agent.errors import PlantError
 from agent.scenario import Scenario
 from agent.vehicle import Lifecycle
+from bridge._mavlink_sims import sim_config
 from bridge.mavlink import MavlinkPlant
-from sim_plant.vehicle_sim import VehicleSim
+from sim_plant.vehicle_sim import VehicleSim, VehicleSnapshot
 from tests.integration.bridgetools import (
     BRAKE,
     GUIDED,
@@ -54,19 +55,20 @@ class Rig:
 
 @contextmanager
 def rig(personality: str = "arducopter", overrides: list[str] | None = None,
-        fid: str = "F1") -> Iterator[Rig]:
+        fid: str = "F1", params: tuple[tuple[str, float], ...] = ()) -> Iterator[Rig]:
     """A vehicle, a tap, and a connected (READY) plant for follower ``fid``."""
     sc = quad(overrides)
     spec = follower(sc, fid)
     records = Records()
-    with vehicle(spec, personality) as sim, Tap(sim.tcp_port) as tap, \
+    with vehicle(spec, personality, params=params) as sim, Tap(sim.tcp_port) as tap, \
             plant(sc, spec, tap.port, records) as p:
         yield Rig(sc, sim, tap, p, records)
 
 
 @contextmanager
-def engaged(personality: str = "arducopter", overrides: list[str] | None = None) -> Iterator[Rig]:
-    with rig(personality, overrides) as r:
+def engaged(personality: str = "arducopter", overrides: list[str] | None = None,
+            params: tuple[tuple[str, float], ...] = ()) -> Iterator[Rig]:
+    with rig(personality, overrides, params=params) as r:
         r.plant.prepare()
         r.plant.engage()
         yield r
@@ -332,3 +334,151 @@ def test_a_pilot_taking_over_is_left_in_command() -> None:
         assert all(c.fields["param2"] != LAND for c in r.tap.commands(CMD_DO_SET_MODE))
         assert r.sim.snapshot().mode_name == "LOITER"
     assert any("mode taken: LOITER" in (rec.reason or "") for rec in r.records.of("lifecycle"))
+
+
+# -- the real autopilots' own behaviour: failsafes, pilots, ArduCopter's boot -------------
+
+
+def _fly_until(r: Rig, done: Callable[[VehicleSnapshot], bool], u: tuple[float, ...],
+               limit_s: float = WAIT_S) -> VehicleSnapshot:
+    """The follower's loop goes on (apply every period) until ``done(snapshot)``."""
+    deadline = time.monotonic() + limit_s
+    while not done(snap := r.sim.snapshot()):
+        assert time.monotonic() < deadline, f"not reached in {limit_s} s: {snap}"
+        fly(r.plant, u, 2, r.sc.dt_s)
+    return snap
+
+
+def test_px4_offboard_loss_is_left_to_the_vehicle() -> None:
+    """Setpoints stop reaching PX4 (the link cut): its failsafe takes it out of OFFBOARD
+    (Position, no RC: it descends), lands and disarms it, then reports OFFBOARD while
+    disarmed. The bridge lets go at the first HEARTBEAT in Position and says so; with the
+    link back and its loop still calling apply, it sends nothing more -- no setpoint, no
+    mode, and never an arming -- and leaves the vehicle to itself at the end."""
+    with engaged("px4") as r:
+        fly(r.plant, (0.5, 0.0), 10, r.sc.dt_s)
+        r.tap.cut.set()
+        assert r.records.wait(lambda rec: "holding" in rec.states(), WAIT_S)
+        r.tap.cut.clear()
+        let_go = time.monotonic()
+        assert r.sim.snapshot().mode_name == "POSCTL"
+        down = _fly_until(r, lambda s: not s.armed, (0.5, 0.0))
+        assert down.landed and down.custom_mode == PX4_OFFBOARD  # OFFBOARD, disarmed
+        fly(r.plant, (0.5, 0.0), 20, r.sc.dt_s)  # the loop goes on; the vehicle says OFFBOARD
+        r.plant.finish()
+        assert not r.tap.setpoints(let_go)
+        assert not r.tap.commands(CMD_DO_SET_MODE, let_go) and not r.tap.commands(CMD_ARM, let_go)
+        assert not r.sim.snapshot().armed and r.plant.lifecycle is Lifecycle.DONE
+    failsafes = [e.detail for e in r.records.of("event") if e.event == "failsafe"]
+    assert any("vehicle left OFFBOARD for POSCTL" in f for f in failsafes), failsafes
+    assert r.records.states()[-2:] == ["holding", "done"]
+    assert "left to the pilot (mode taken: POSCTL)" in r.records.of("lifecycle")[-1].reason
+
+
+def test_px4_offboard_loss_to_land_by_com_obl_rc_act() -> None:
+    """COM_OBL_RC_ACT 4 (Land): the failsafe lands it in AUTO.LAND; the bridge lets go the
+    same way."""
+    with engaged("px4", params=(("COM_OBL_RC_ACT", 4.0),)) as r:
+        fly(r.plant, (0.5, 0.0), 5, r.sc.dt_s)
+        r.tap.cut.set()
+        assert r.records.wait(lambda rec: "holding" in rec.states(), WAIT_S)
+        assert r.sim.snapshot().mode_name == "AUTO.LAND"
+    assert any("mode taken: AUTO.LAND" in (rec.reason or "") for rec in r.records.of("lifecycle"))
+
+
+def test_a_vehicle_disarmed_by_a_pilot_is_let_go() -> None:
+    """Someone else disarms the vehicle in the air (a ground station's force disarm): the
+    bridge stops commanding at once, is done with it, and never arms it again."""
+    import socket
+
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+    with engaged() as r:
+        fly(r.plant, (1.0, 0.0), 5, r.sc.dt_s)
+        gcs = socket.create_connection(("127.0.0.1", r.sim.tcp_port))
+        try:
+            mav = mavlink2.MAVLink(None, 250, 190)
+            gcs.sendall(mav.command_long_encode(1, 1, CMD_ARM, 0, 0, 21196, 0, 0, 0, 0, 0)
+                        .pack(mav))
+            assert r.records.wait(lambda rec: "done" in rec.states(), WAIT_S)
+        finally:
+            gcs.close()
+        let_go = time.monotonic()
+        fly(r.plant, (1.0, 0.0), 10, r.sc.dt_s)
+        r.plant.finish()
+        assert not r.tap.setpoints(let_go + 0.05) and not r.tap.commands(CMD_ARM, let_go)
+    assert "disarmed by the vehicle" in r.records.of("lifecycle")[-1].reason
+
+
+def test_arducopter_guided_reverted_at_ready_is_asked_again() -> None:
+    """ArduCopter ACCEPTs GUIDED while it boots, shows it, and silently reverts to
+    STABILIZE at "ArduPilot Ready". The bridge's arming, begun while it boots (here: a 4 s
+    boot at 2x), asks for GUIDED, is refused while booting, finds STABILIZE after the
+    revert, asks again, and ends armed in GUIDED, each mode confirmed by HEARTBEAT."""
+    from bridge._mavlink_autopilot import ARDUPILOT, Autopilot
+    from bridge._mavlink_link import MavLink
+    from bridge._mavlink_uri import parse_uri
+
+    sc = quad()
+    speed = 2.0
+    config = replace(sim_config(follower(sc), 1, 0, speed, 1.0, "arducopter"), boot_delay_s=4.0)
+    with VehicleSim(config) as sim, Tap(sim.tcp_port) as tap:
+        spec = parse_uri(f"mavlink+tcp://127.0.0.1:{tap.port}?sysid=1")
+        with MavLink(spec, "F1", time.monotonic() + WAIT_S) as link:
+            assert link.wait(lambda vw: vw.heartbeat is not None, WAIT_S)
+            ap = Autopilot(link, ARDUPILOT, "F1", speed, lambda _text: None)
+            assert ap.set_mode(GUIDED, WAIT_S)  # ACCEPTED and shown, while booting
+            assert not sim.snapshot().booted and link.view.heartbeat.system_status == 1
+            ap.arm(60.0)
+            snap = sim.snapshot()
+    assert snap.booted and snap.armed and snap.mode_name == "GUIDED"
+    guided = [s for s in tap.commands(CMD_DO_SET_MODE) if s.fields["param2"] == GUIDED]
+    arms = tap.commands(CMD_ARM)
+    assert len(guided) >= 2 and guided[-1].wall > arms[0].wall  # asked again after a refusal
+
+
+def test_resume_takes_a_held_vehicle_back_to_engaged() -> None:
+    """An operator's hold, then resume: GUIDED again (confirmed by HEARTBEAT), engaged, and
+    the controller's output flies it."""
+    with engaged() as r:
+        fly(r.plant, (1.0, 0.0), 5, r.sc.dt_s)
+        r.plant.hold("operator hold")
+        r.sim.wait_for(lambda s: s.custom_mode == BRAKE, WAIT_S)
+        assert r.records.wait(lambda rec: r.plant._pending is None, WAIT_S)  # hold confirmed
+        assert r.plant.resume("operator resume") is None
+        assert r.records.wait(lambda rec: rec.states()[-1] == "engaged", WAIT_S)
+        assert r.sim.snapshot().mode_name == "GUIDED"
+        x = fly(r.plant, (0.0, 1.0), 30, r.sc.dt_s)
+        assert x[3] == pytest.approx(1.0, abs=0.05)
+    assert r.records.states()[3:7] == ["engaged", "holding", "engaged", "landing"]
+    resumed = r.records.of("lifecycle")[5]
+    assert (resumed.state, resumed.previous, resumed.reason) == \
+        ("engaged", "holding", "operator resume")
+
+
+def test_resume_is_refused_once_the_vehicle_is_not_in_the_hold_mode() -> None:
+    """A pilot switches the held vehicle to LOITER: resume is refused (and nothing sent);
+    as it is while the hold is not yet confirmed, and when not held at all."""
+    import socket
+
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+    with engaged() as r:
+        assert r.plant.resume("operator resume") == "not holding (lifecycle engaged)"
+        r.plant.hold("operator hold")
+        r.sim.wait_for(lambda s: s.custom_mode == BRAKE, WAIT_S)
+        assert r.records.wait(lambda rec: r.plant._pending is None, WAIT_S)
+        gcs = socket.create_connection(("127.0.0.1", r.sim.tcp_port))
+        try:
+            mav = mavlink2.MAVLink(None, 250, 190)
+            gcs.sendall(mav.set_mode_encode(1, 1, 5).pack(mav))  # LOITER
+            assert r.records.wait(lambda rec: bool(r.plant._hands_off), WAIT_S)
+        finally:
+            gcs.close()
+        asked = time.monotonic()
+        refused = r.plant.resume("operator resume")
+        assert refused is not None and "left to the pilot (mode taken: LOITER)" in refused
+        assert not r.tap.commands(CMD_DO_SET_MODE, asked) and not r.tap.setpoints(asked + 0.05)
+        assert r.sim.snapshot().mode_name == "LOITER"
+    warnings = [e.detail for e in r.records.of("event") if e.event == "warning"]
+    assert any(w.startswith("resume refused:") for w in warnings)

@@ -53,6 +53,9 @@ class WallClockVehicle(WallClockOnly):
     def hold(self, reason: str) -> None:
         pass
 
+    def resume(self, reason: str) -> str | None:
+        return None
+
     def land(self, reason: str) -> None:
         pass
 
