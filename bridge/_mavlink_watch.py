@@ -207,7 +207,9 @@ class PlantWatch(PlantBase):
                          Lifecycle.HOLDING, Lifecycle.LANDING):
             return
         name = ap.dialect.mode_name(hb.custom_mode)
-        if (not hb.armed and self._armed_since is not None and state is not Lifecycle.LANDING
+        if state is Lifecycle.LANDING and not hb.armed:
+            return  # landed: what it reports now (PX4: Hold) is finish()'s to read
+        if (not hb.armed and self._armed_since is not None
                 and beat_wall > self._armed_since + 0.05):
             self._let_go(f"disarmed by the vehicle, in {name}", Lifecycle.DONE)
             return

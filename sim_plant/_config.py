@@ -57,6 +57,7 @@ class SimConfig:
     tracking: str | None = None  # default: the personality's model (sim_plant._tracking)
     push: tuple[Endpoint, ...] | None = None  # default: PX4 udp:127.0.0.1:14540+instance
     wait_for_client: bool | None = None  # default: ArduCopter yes (SITL's SERIAL0), PX4 no
+    slip: bool = False  # behind the wall clock: slip (True) or catch up (see vehicle_sim)
 
     def __post_init__(self) -> None:
         if not 0 <= self.instance <= 254:

@@ -4,8 +4,9 @@ One :class:`VehicleSim` is one vehicle: a background thread that steps the
 :mod:`sim_plant.multirotor` model at a fixed simulated rate and serves MAVLink on TCP
 and UDP (by default ``127.0.0.1:5760 + 10 * instance``, both, like ArduCopter SITL;
 sysid ``instance + 1``). ``speedup`` runs simulated time faster than the wall clock;
-message rates, timeouts and delays all follow simulated time (which slips behind the wall
-clock, rather than bursting to catch up, on a machine too busy to keep up). docs/vehicle-sim.md
+message rates, timeouts and delays all follow simulated time (which, with ``slip``, falls
+behind the wall clock on a machine too busy to keep up, rather than catching up in bursts).
+docs/vehicle-sim.md
 describes the protocol surface and what is simplified.
 
 Programmatic use::
@@ -61,10 +62,12 @@ __all__ = [
 
 _LOG = logging.getLogger(__name__)
 _BATCH_WALL_S = 0.02
-# Behind the wall clock by more than this (a loaded machine, the process descheduled), the
-# clock slips instead of catching up in a burst: simulated time then runs slower than
-# ``speedup`` times the wall clock, as a real SITL's does when its machine is busy, and a
-# client timed by the vehicle's clock stays in step with it.
+# With ``SimConfig.slip``, behind the wall clock by more than this (a loaded machine, the
+# process descheduled), the clock slips instead of catching up in a burst: simulated time
+# then runs slower than ``speedup`` times the wall clock, and a client timed by the
+# vehicle's clock stays in step with it. Without (the default), it catches up, serving its
+# sockets every _BATCH_WALL_S, so that on average it keeps ``speedup``, which a client
+# timed by the wall clock (the bridge: its run's speed) relies on.
 MAX_BEHIND_WALL_S = 0.05
 
 
@@ -287,7 +290,7 @@ class VehicleSim:
             wall0 = time.monotonic()
             while not self._stop.is_set():
                 behind_s = time.monotonic() - wall0 - vehicle.autopilot.time_s / speedup
-                if behind_s > MAX_BEHIND_WALL_S:
+                if self.config.slip and behind_s > MAX_BEHIND_WALL_S:
                     wall0 += behind_s - MAX_BEHIND_WALL_S
                 target_s = (time.monotonic() - wall0) * speedup
                 batch_end = time.monotonic() + _BATCH_WALL_S

@@ -471,6 +471,7 @@ def run_probe(config: SimConfig) -> dict[str, Any]:
     (ArduCopter) or on the UDP port its offboard link pushes to (PX4, whose ``push`` is
     set here); its record."""
     px4 = config.personality == "px4"
+    config = replace(config, slip=True)  # timed by the vehicle's clock: slip, never burst
     udp: socket.socket | None = None
     if px4:
         udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

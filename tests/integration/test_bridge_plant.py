@@ -482,3 +482,14 @@ def test_resume_is_refused_once_the_vehicle_is_not_in_the_hold_mode() -> None:
         assert r.sim.snapshot().mode_name == "LOITER"
     warnings = [e.detail for e in r.records.of("event") if e.event == "warning"]
     assert any(w.startswith("resume refused:") for w in warnings)
+
+
+def test_px4_auto_land_ends_in_hold_and_is_done_not_let_go() -> None:
+    """PX4 reports Hold (AUTO.LOITER) once AUTO.LAND has disarmed it: that is the landing's
+    end, not a pilot taking over."""
+    with engaged("px4") as r:
+        fly(r.plant, (0.5, 0.0), 5, r.sc.dt_s)
+        r.plant.finish()
+        assert r.sim.snapshot().custom_mode == PX4_HOLD
+    assert r.records.of("lifecycle")[-1].reason == "landed, disarmed"
+    assert not [e for e in r.records.of("event") if e.event == "failsafe"]

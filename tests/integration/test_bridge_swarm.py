@@ -9,6 +9,8 @@ silent, and a follower whose neighbours all vanish. Every wait has a wall-clock 
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import threading
 import time
@@ -142,6 +144,17 @@ class Drill:
     f5_exit_ns: int = 0
     leaders_killed_ns: int = 0
     session: Any = None
+    resume_rc: int = -1
+    resume_out: str = ""
+    refused_rc: int = -1
+    refused_out: str = ""
+
+
+def _cli(argv: list[str]) -> tuple[int, str]:
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        rc = main(argv)
+    return rc, out.getvalue()
 
 
 @pytest.fixture(scope="module")
@@ -177,6 +190,13 @@ def drill(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Drill]:
             assert watch.wait(lambda: watch.state_of("F1") == "holding"
                               and watch.state_of("F4") == "done"
                               and watch.state_of("F2") in ("landing", "done"))
+            # F1 back to its controller once its vehicle is seen braking (the hold confirmed)
+            assert watch.wait(lambda: any(v.agent_id == "F1" and v.mode == "BRAKE"
+                                          for v in watch.vehicle))
+            fleet = ["--config", str(sw.client_cfg)]
+            d.resume_rc, d.resume_out = _cli(["fleet", "resume", str(path), "--id", "F1", *fleet])
+            assert watch.wait(lambda: watch.state_of("F1") == "engaged")
+            d.refused_rc, d.refused_out = _cli(["fleet", "resume", str(path), "--id", "F2", *fleet])
             d.muted_ns = time.time_ns()
             tap.mute.set()
             proc = sw.children["F5"].proc
@@ -205,6 +225,25 @@ def test_operator_hold_acts_within_one_control_period(drill: Drill) -> None:
     assert latency < (drill.dt_wall_s + 0.1) * 1e9  # a period, plus scheduling on a busy box
     after = [v for v in drill.watch.vehicle if v.agent_id == "F1" and v.stamp_ns > held.stamp_ns]
     assert any(v.mode == "BRAKE" for v in after)
+
+
+def test_operator_resume_engages_a_held_follower(drill: Drill) -> None:
+    """corral fleet resume: F1, held by the operator, is engaged again (its vehicle back in
+    GUIDED) and flies its controller to the end."""
+    assert (drill.resume_rc, drill.resume_out) == (0, "F1: resume acknowledged\n")
+    states = [r for r in drill.watch.lifecycle if r.agent_id == "F1"]
+    held = next(i for i, r in enumerate(states) if r.state == "holding")
+    resumed = states[held + 1]
+    assert (resumed.state, resumed.previous) == ("engaged", "holding")
+    assert "operator resume" in resumed.reason
+    after = [v for v in drill.watch.vehicle if v.agent_id == "F1" and v.stamp_ns > resumed.stamp_ns]
+    assert any(v.mode == "GUIDED" for v in after)
+
+
+def test_resume_of_a_follower_not_held_is_refused(drill: Drill) -> None:
+    """corral fleet resume of F2, landing (not held): refused, said so, exit 1."""
+    assert drill.refused_rc == 1
+    assert drill.refused_out.startswith("F2: resume refused: not holding (lifecycle ")
 
 
 def test_operator_land_from_the_cli(drill: Drill) -> None:
@@ -249,4 +288,6 @@ def test_every_flying_vehicle_lands_at_the_end(drill: Drill) -> None:
         assert drill.codes[fid] == 0, fid
     states = [r.state for _t, k, _s, r in drill.session.messages
               if isinstance(r, LifecycleChange) and r.agent_id == "F1"]
-    assert states == ["ready", "armed", "airborne", "engaged", "holding", "landing", "done"]
+    # held by the operator, resumed, held again when its neighbours went, landed at the end
+    assert states == ["ready", "armed", "airborne", "engaged", "holding", "engaged", "holding",
+                      "landing", "done"]

@@ -238,3 +238,58 @@ def test_limits_hold_for_any_setpoint(
         ax, ay, az = s.acceleration_ned_m_s2
         assert math.hypot(ax, ay) <= params.max_accel_xy_m_s2 + 1e-6
         assert abs(az) <= params.max_accel_z_m_s2 + 1e-6
+
+
+# -- the response shaping (sim_plant._tracking fits it to real autopilots) ----------------
+
+
+def test_dead_time_delays_every_command() -> None:
+    model = Multirotor(MultirotorParams(delay_s=0.2, max_accel_xy_m_s2=100.0),
+                       position_ned_m=AIRBORNE)
+    model.command_velocity((1.0, 0.0, 0.0))
+    assert run(model, 0.19).velocity_ned_m_s[0] == 0.0
+    assert run(model, 0.1).velocity_ned_m_s[0] > 0.1
+
+
+def test_a_second_lag_gives_the_two_lag_step_response() -> None:
+    """Two equal lags tau: 50 % of a step at 1.678 tau (1 - (1 + t/tau) e^(-t/tau))."""
+    tau = 0.3
+    model = Multirotor(MultirotorParams(tau_xy_s=tau, tau_pre_xy_s=tau, max_accel_xy_m_s2=100.0),
+                       position_ned_m=AIRBORNE)
+    model.command_velocity((1.0, 0.0, 0.0))
+    v = run(model, 1.678 * tau, dt_s=0.0005).velocity_ned_m_s[0]
+    assert v == pytest.approx(0.5, abs=0.01)
+
+
+def test_gain_and_creep_set_the_steady_speed() -> None:
+    params = MultirotorParams(gain_xy=0.9, creep_xy=0.3, creep_tau_s=1.0,
+                              max_accel_xy_m_s2=100.0)
+    model = Multirotor(params, position_ned_m=AIRBORNE)
+    model.command_velocity((1.0, 0.0, 0.0))
+    early = run(model, 1.5).velocity_ned_m_s[0]  # the fast 0.6 and most of the creep
+    late = run(model, 10.0).velocity_ned_m_s[0]
+    assert 0.6 < early < 0.85 and late == pytest.approx(0.9, abs=1e-3)
+
+
+def test_a_biased_velocity_estimate_drifts_the_vehicle_it_reports_still() -> None:
+    """Commanded to hold still in velocity, the vehicle sinks (and wanders) while its
+    estimate says it holds: the loop tracks the estimate."""
+    params = MultirotorParams(sink_m_s=0.15, drift_std_m_s=0.1, drift_tau_s=5.0, seed=3)
+    model = Multirotor(params, position_ned_m=AIRBORNE)
+    model.command_velocity((0.0, 0.0, 0.0))
+    state = run(model, 4.0)
+    est = model.estimate
+    sunk = state.position_ned_m[2] - AIRBORNE[2]
+    assert sunk == pytest.approx(0.15 * (4.0 - params.tau_z_s), abs=0.01)  # 0.15 m/s down, lagged
+    assert est.velocity_ned_m_s[2] == pytest.approx(0.0, abs=1e-6)  # reported: holding
+    assert est.position_ned_m == state.position_ned_m  # the position is not biased
+    assert math.hypot(*state.position_ned_m[:2]) > 0.01  # it wandered
+
+
+def test_the_bias_is_a_function_of_the_seed() -> None:
+    def drift(seed: int) -> tuple[float, float, float]:
+        model = Multirotor(MultirotorParams(drift_std_m_s=0.1, seed=seed),
+                           position_ned_m=AIRBORNE)
+        return run(model, 2.0).position_ned_m
+
+    assert drift(5) == drift(5) and drift(5) != drift(6)
