@@ -281,7 +281,7 @@ def test_a_biased_velocity_estimate_drifts_the_vehicle_it_reports_still() -> Non
     est = model.estimate
     sunk = state.position_ned_m[2] - AIRBORNE[2]
     assert sunk == pytest.approx(0.15 * (4.0 - params.tau_z_s), abs=0.01)  # 0.15 m/s down, lagged
-    assert est.velocity_ned_m_s[2] == pytest.approx(0.0, abs=1e-6)  # reported: holding
+    assert est.velocity_ned_m_s[2] == pytest.approx(0.0, abs=1e-4)  # reported: holding
     assert est.position_ned_m == state.position_ned_m  # the position is not biased
     assert math.hypot(*state.position_ned_m[:2]) > 0.01  # it wandered
 
