@@ -118,7 +118,6 @@ class Autopilot(Guidance):
         self._offboard: PositionTarget | None = None
         self._offboard_ever = False
         self._offboard_last_s = -math.inf
-        self._offboard_prev_s = -math.inf
         self._next_check_s = 0.0
         model.set_motors(False)
 
@@ -272,7 +271,7 @@ class Autopilot(Guidance):
         if self._pers.is_px4:
             if not supported:
                 return SetpointOutcome.REJECTED
-            self._offboard_prev_s, self._offboard_last_s = self._offboard_last_s, self.time_s
+            self._offboard_last_s = self.time_s
             self._offboard = target
             self._offboard_ever = True
             if self.mode.behaviour is not Behaviour.OFFBOARD or self.failsafe:
@@ -366,11 +365,9 @@ class Autopilot(Guidance):
         return out
 
     def _offboard_ok(self) -> bool:
-        """PX4's offboard signal is valid while setpoints keep coming, one at least every
-        0.5 s (its 2 Hz minimum) or COM_OF_LOSS_T if that is longer."""
-        limit = max(0.5, self._limits.offboard_loss_s or 0.0)
-        return self.time_s - self._offboard_last_s <= 0.5 and \
-            self._offboard_last_s - self._offboard_prev_s <= limit
+        """PX4's offboard signal is valid while the newest setpoint is younger than
+        COM_OF_LOSS_T (its offboard-availability check; hence "stream at 2 Hz or more")."""
+        return self.time_s - self._offboard_last_s <= (self._limits.offboard_loss_s or 1.0)
 
     def _disarm(self, text: str) -> None:
         self.armed = False

@@ -87,11 +87,11 @@ def test_arducopter_lifecycle_guided_arm_takeoff_fly_land() -> None:
         assert takeoff.fields["param7"] == 3.0 and arm.wall < takeoff.wall
         r.plant.engage()
         x0 = r.plant.state()
-        x = fly(r.plant, (1.0, -0.5), 30, r.sc.dt_s)  # 3 s at 1 m/s north, 0.5 m/s west
+        x = fly(r.plant, (1.0, -0.5), 50, r.sc.dt_s)  # 5 s at 1 m/s north, 0.5 m/s west
         assert x[2] == pytest.approx(1.0, abs=0.05) and x[3] == pytest.approx(-0.5, abs=0.05)
-        # 3 s at 1 m/s, behind ArduCopter's measured response (0.7 s: a 0.15 s dead time
+        # 5 s at 1 m/s, behind ArduCopter's measured response (0.7 s: a 0.15 s dead time
         # and two 0.27 s lags), read one period before the end
-        assert x[0] - x0[0] == pytest.approx(2.1, abs=0.4)
+        assert x[0] - x0[0] == pytest.approx(4.1, abs=0.5)
         sp = r.tap.setpoints()[-1].fields
         assert sp["type_mask"] == 0x0DC7 and sp["coordinate_frame"] == 1
         assert sp["vx"] == pytest.approx(1.0) and abs(sp["vz"]) < 0.5  # altitude held
