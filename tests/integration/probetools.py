@@ -109,11 +109,10 @@ class Probe:
         t0 = self.st["t0"]
         return self.vehicle_s() - (t0 if t0 is not None else 0.0)
 
-    def stamp(self, x: Any) -> float:
+    def stamp(self, x: Any, now: float) -> float:
         """When the vehicle sent ``x``: by the newest ``time_boot_ms`` in the stream before
-        it (PX4 stamps 100 a second), but not before what we sent last, nor after now; a
-        busy machine that reads late then does not move what it reads."""
-        now = self.now()
+        it (PX4 stamps 100 a second), but not before what we sent last, nor after ``now``
+        (when it was read); a busy machine that reads late then does not move it."""
         t0 = self.st["t0"]
         tb = getattr(x, "time_boot_ms", None)
         if t0 is None:
@@ -177,8 +176,13 @@ class Probe:
         while True:
             if time.monotonic() > self.wall_deadline:
                 raise TimeoutError("probe timeline over its wall-time limit")
-            for x in self.link.read(0.001):
-                self.handle(x, self.stamp(x))
+            msgs = self.link.read(0.001)
+            now = self.now()
+            for x in msgs:
+                first = self.st["t0"] is None
+                self.handle(x, self.stamp(x, now))
+                if first and self.st["t0"] is not None:
+                    now = self.now()  # times from the first message on
             snap = self.sim.snapshot()
             if not self.sp_log or snap.setpoints_received != self.sp_log[-1][0]:
                 self.sp_log.append((snap.setpoints_received, snap.last_setpoint_s))
