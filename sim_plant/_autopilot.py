@@ -333,13 +333,15 @@ class Autopilot(Guidance):
             self._home = True
             self.events.append("home")
         if not self.armed and self.boot.prearm_due(t):
-            reasons = self._arm_refusal()
+            # the pre-arm checks, not the arming ones: a mode that cannot arm is not said
+            reasons = self._arm_refusal(prearm=True)
             if reasons:
                 first = reasons[0].removeprefix("Arm: ")
                 self._text(SEV_CRITICAL, self.boot.profile.prearm_prefix + first)
 
-    def _arm_refusal(self) -> list[str]:
-        """Why arming is refused now, in the autopilot's words ([] = it would arm)."""
+    def _arm_refusal(self, prearm: bool = False) -> list[str]:
+        """Why arming is refused now, in the autopilot's words ([] = it would arm);
+        ``prearm``: only ArduPilot's pre-arm checks (the periodic report), not the mode."""
         texts = self._pers.texts
         phase = self.boot.phase(self.time_s)
         out: list[str] = []
@@ -360,7 +362,7 @@ class Autopilot(Guidance):
                     "Arm: AHRS: waiting for home"]
         elif phase is Phase.NO_POSITION:
             out.append("Arm: Need Position Estimate")
-        if not self.mode.can_arm:
+        if not self.mode.can_arm and not prearm:
             out.append(texts.not_armable.format(mode=self.mode.name))
         return out
 

@@ -316,7 +316,7 @@ ARDUCOPTER = Personality(
         not_armable="Arm: {mode} mode not armable", touchdown="SIM Hit ground at {speed} m/s",
     ),
     flight=Flight(
-        takeoff_spool_s=1.6, takeoff_accel_m_s2=1.4, takeoff_decel_m_s2=0.6,
+        takeoff_spool_s=1.7, takeoff_accel_m_s2=1.4, takeoff_decel_m_s2=0.6,
         takeoff_ramp_s=0.0, takeoff_ramp_from_m_s=0.0, land_detect_s=2.0,
         land_detect_auto_s=2.0, land_speed_scale=1.0, failsafe_descent_m_s=0.0,
         failsafe_brake_m_s2=0.0, failsafe_check_s=0.0, after_land_mode=None,
