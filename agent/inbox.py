@@ -27,6 +27,7 @@ from agent.wire import (
     Dims,
     LeaderState,
     Record,
+    VehicleEvent,
     VehicleState,
     decode_keyed,
 )
@@ -141,6 +142,21 @@ class Inbox:
                 self.leaders.pop(agent_id, None)
                 self.vehicles.pop(agent_id, None)
                 _log.warning("%s left (liveliness) at %d ns", agent_id, time.time_ns())
+            self.cond.notify_all()
+
+    def on_exit(self, k: str, payload: bytes) -> None:
+        """An ``exit`` event (``corral swarm`` saw the agent's process exit): the agent has
+        left, as if its liveliness had gone (it may have gone before anyone saw it)."""
+        got = self._decode(k, payload)
+        if got is None or not isinstance(got[1], VehicleEvent) or got[1].event != "exit":
+            return
+        agent_id = got[1].agent_id
+        with self.cond:
+            if agent_id not in self.gone:
+                self.alive.discard(agent_id)
+                self.gone.add(agent_id)
+                self.left.append(agent_id)
+                _log.warning("%s left (its process exited) at %d ns", agent_id, time.time_ns())
             self.cond.notify_all()
 
     def wait(self, predicate: Callable[[], bool], timeout_s: float) -> bool:

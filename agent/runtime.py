@@ -46,13 +46,15 @@ class RunStats:
 
 
 def _join(bus: Bus, swarm: str, inbox: Inbox, agent_id: str, hello_timeout_s: float = 120.0,
-          poll: Poll | None = None) -> None:
-    """Subscribe to the clock, declare liveliness, and say hello until the clock speaks
-    (the clock may start after us, and a hello sent before it subscribed is lost).
-    ``poll`` runs between hellos (a vehicle follower's plant check and commands)."""
+          poll: Poll | None = None, alive: bool = False) -> None:
+    """Subscribe to the clock, declare liveliness (unless ``alive``: already declared),
+    and say hello until the clock speaks (the clock may start after us, and a hello sent
+    before it subscribed is lost). ``poll`` runs between hellos (a vehicle follower's plant
+    check and commands)."""
     bus.subscribe(key(swarm, "clock"), inbox.on_message)
     bus.watch_alive(f"corral/{swarm}/alive/*", inbox.on_alive)
-    bus.declare_alive(key(swarm, "alive", agent_id))
+    if not alive:
+        bus.declare_alive(key(swarm, "alive", agent_id))
     hello = encode(Ack(agent_id, 0, 0, "hello"))
     deadline = time.monotonic() + hello_timeout_s
     while True:
@@ -71,7 +73,10 @@ def run_follower(sc: Scenario, fid: str, bus: Bus, plant_uri: str | None = None,
 
     A plant on the wall clock (a vehicle) is prepared (armed, airborne) before the
     follower says hello, engaged when the run starts, and landed before it says done;
-    meanwhile operator commands (``cmd/<fid>``) and the bus watch apply to it."""
+    meanwhile operator commands (``cmd/<fid>``) and the bus watch apply to it. Such a
+    follower declares its liveliness before it connects to its vehicle: if it cannot
+    start (no HEARTBEAT, the wrong sysid, a refusal), its liveliness goes with it and the
+    clock does not wait for its hello."""
     spec = next(f for f in sc.followers if f.id == fid)
     gains = synthesise_follower(spec, sc.S)
     swarm, stats = sc.swarm, RunStats()
@@ -92,6 +97,8 @@ def run_follower(sc: Scenario, fid: str, bus: Bus, plant_uri: str | None = None,
     if vehicle is not None:
         bus.subscribe(f"corral/{swarm}/vehicle/*", inbox.on_message)
         bus.subscribe(key(swarm, "cmd", fid), inbox.on_message)
+    if vehicle is not None:
+        bus.declare_alive(key(swarm, "alive", fid))
     with plant:
         poll = None
         if vehicle is not None:
@@ -102,7 +109,7 @@ def run_follower(sc: Scenario, fid: str, bus: Bus, plant_uri: str | None = None,
                 vehicle.state()  # raises once the vehicle's telemetry has gone silent
                 operator_commands(fid, vehicle, inbox, emit)
 
-        _join(bus, swarm, inbox, fid, poll=poll)
+        _join(bus, swarm, inbox, fid, poll=poll, alive=vehicle is not None)
         publish = bus.publish
         if clock == "lockstep":
             follower_lockstep(sc, fid, gains, plant, inbox, publish, stats)
@@ -177,19 +184,27 @@ def run_clock(sc: Scenario, bus: Bus, clock: str = "lockstep", expect: tuple[str
     """Drive a swarm: wait for every agent (and ``expect``, e.g. the recorder) to say
     hello, then release periods (lockstep) or publish the start (realtime); return the
     number of periods run, of payloads rejected, and the seconds from the first release
-    (or the start) to the stop. An agent whose liveliness goes is no longer waited for.
-    Blocks; ``on_tick`` is called on this thread with every clock message sent."""
+    (or the start) to the stop. An agent whose liveliness goes, or whose process
+    ``corral swarm`` saw exit (an ``exit`` event), is no longer waited for -- its hello
+    either: a follower that cannot start does not hold the start back. Blocks;
+    ``on_tick`` is called on this thread with every clock message sent."""
     swarm = sc.swarm
     agents = set(sc.follower_ids) | set(sc.leader_ids)
     inbox = Inbox()
     bus.subscribe(f"corral/{swarm}/ack/*", inbox.on_message)
+    bus.subscribe(f"corral/{swarm}/event/*", inbox.on_exit)
     bus.watch_alive(f"corral/{swarm}/alive/*", inbox.on_alive)
     bus.declare_alive(key(swarm, "alive", "clock"))
     everyone = agents | set(expect)
-    if not inbox.wait(lambda: everyone <= {a for a, r in inbox.acks.items() if r.phase == "hello"},
-                      hello_timeout_s):
-        missing = sorted(everyone - set(inbox.acks))
+
+    def all_said_hello() -> bool:
+        return everyone - inbox.gone <= {a for a, r in inbox.acks.items() if r.phase == "hello"}
+
+    if not inbox.wait(all_said_hello, hello_timeout_s):
+        missing = sorted(everyone - inbox.gone - set(inbox.acks))
         raise RuntimeFault(f"clock: no hello from {', '.join(missing)} in {hello_timeout_s:g} s")
+    if agents <= inbox.gone:
+        raise RuntimeFault("clock: every agent left before the run")
     chan = key(swarm, "clock")
     topology = _TopologyRecords(sc, bus, speed)
 

@@ -54,8 +54,9 @@ FloatArray = NDArray[np.float64]
 @dataclass(frozen=True)
 class Departure:
     """An agent that left the run before its end: ``t_s`` when (s, the run's time: the
-    first period it did not run), ``last_tick`` its last recorded period, ``reason`` why (``corral swarm``'s exit
-    record, or that its liveliness went)."""
+    first period it did not run), ``last_tick`` its last recorded period (-1: it never ran,
+    it could not start), ``reason`` why (``corral swarm``'s exit record, or that its
+    liveliness went)."""
 
     agent: str
     t_s: float
@@ -254,10 +255,15 @@ def _departures(meta: SessionMeta, tel: dict[int, dict[int, Telemetry]],
     if not last:
         return []
     end = max(last.values())
+    first = min(r.stamp_ns for r in tel[min(tel)].values()) if tel else min(stamp.values())
     out = []
     for agent in (*meta.followers, *meta.leaders):
         seen = presence.get(agent, [])
         went = bool(seen) and not seen[-1].alive
+        if agent not in last and agent in exits:  # never ran: it could not start
+            out.append(Departure(agent, float(first), -1,
+                                 f"before the run: {exits[agent].detail}"))
+            continue
         if agent not in last or last[agent] >= end or not (went or agent in exits):
             continue
         ex = exits.get(agent)

@@ -13,8 +13,10 @@ clock stops waiting for it, its neighbours drop its edges: the graph as heard); 
 launcher records why (an ``exit`` event on ``corral/<swarm>/event/<id>``: exit code
 and the last ``error:`` line of its log), and :class:`SwarmResult` lists the
 departures. ``on_agent_exit="stop"`` stops every child instead. An agent that fails
-before the run has started stops the swarm whatever the option (the clock would wait
-for its hello), as does the clock or the recorder failing. Ctrl-C stops every child (the
+before the run has started (a follower whose vehicle refused, or never answered) is such
+a departure too, at once: the clock no longer waits for its hello and starts the run
+without it (or, with "stop", everyone stops). The clock or the recorder failing stops
+the swarm. Ctrl-C stops every child (the
 recorder closes its file first); no child is left running on any path out of
 :func:`run_swarm`.
 """
@@ -205,7 +207,6 @@ class SwarmProcesses:
         #: where ``corral fleet`` finds the swarm of this name (set on entry)
         self.registered: HubRecord | None = None
         self._registration: contextlib.ExitStack | None = None
-        self._run = threading.Event()  # the clock has started the run
         self._run_ns = 0  # the run's time of the last clock message (lockstep)
         self._epoch_ns = 0  # realtime: the run's start
 
@@ -246,12 +247,13 @@ class SwarmProcesses:
             self._run_ns = msg.stamp_ns
             if msg.phase == "start":
                 self._epoch_ns = msg.stamp_ns
-            self._run.set()
 
     def run_ns(self) -> int:
         """The run's time now, in its records' terms (lockstep: simulated; realtime: the
         epoch plus wall time elapsed times the speed)."""
-        if self.clock == "realtime" and self._epoch_ns:
+        if self.clock == "realtime":
+            if not self._epoch_ns:  # before the start: the wall clock, as the records have it
+                return time.time_ns()
             return self._epoch_ns + max(0, round((time.time_ns() - self._epoch_ns) * self.speed))
         return self._run_ns
 
@@ -285,7 +287,7 @@ class SwarmProcesses:
         """Run to the end: wait for the clock and the recorder to finish, then for the
         agents; the children (other than ``ignore``) that left on the way, in order.
         Raises CorralError (after stopping every child) if the clock or the recorder
-        fails, if an agent fails before the run started, or if one exits while
+        fails, or if an agent exits (before the run started, or during it) while
         ``on_agent_exit`` is "stop". ``services`` (simulated vehicles) are not waited
         for at the end: they run until stopped."""
         watched = [c for n, c in self.children.items() if n not in ignore]
@@ -305,7 +307,7 @@ class SwarmProcesses:
                     continue
                 if c in (clock, recorder):  # the run's own: no run without them
                     raise fail(c, code)
-                if self.on_agent_exit == "stop" or not self._run.is_set():
+                if self.on_agent_exit == "stop":
                     raise fail(c, code)
                 departed[c.name] = self._left(c, code)
                 _log_departure(departed[c.name])

@@ -16,6 +16,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +24,7 @@ import pytest
 
 from agent.errors import WireError
 from agent.scenario import load_scenario
-from agent.wire import LifecycleChange, Presence, VehicleState, decode_keyed
+from agent.wire import ClockTick, LifecycleChange, Presence, VehicleEvent, VehicleState, decode_keyed
 from bridge._mavlink_sims import sim_config
 from bridge.fleet import send_commands
 from corral.cli import main
@@ -291,3 +292,77 @@ def test_every_flying_vehicle_lands_at_the_end(drill: Drill) -> None:
     # held by the operator, resumed, held again when its neighbours went, landed at the end
     assert states == ["ready", "armed", "airborne", "engaged", "holding", "engaged", "holding",
                       "landing", "done"]
+
+
+# ------------------------------------------------------- a follower that cannot start
+
+CANNOT_START = ["--set", "vehicle.connect_timeout_s=60.0"]  # 6 s of wall time at 10x
+
+
+@contextlib.contextmanager
+def _wrong_sysid() -> Iterator[str]:
+    """A vehicle for F4 that answers as sysid 4, and F4's plant asking for sysid 9."""
+    f4 = next(f for f in load_scenario(QUAD).followers if f.id == "F4")
+    with VehicleSim(sim_config(f4, 4, 0, SPEED, 1.0, "arducopter")) as sim:
+        yield f"F4=mavlink+tcp://127.0.0.1:{sim.tcp_port}?sysid=9"
+
+
+def test_a_follower_that_cannot_start_is_left_out_at_once(tmp_path: Path) -> None:
+    """F4's vehicle never answers as the sysid it asks for: once F4 gives up and exits, the
+    swarm records its departure and the clock starts without it within 5 s (it does not
+    wait out its 120 s for F4's hello); F1-F3 fly the whole run; exit 1, F4 listed as
+    left, with why."""
+    out = tmp_path / "without-f4"
+    plants = ["--plant", "F1=mavlink-sim", "--plant", "F2=mavlink-sim", "--plant", "F3=mavlink-sim"]
+    with _wrong_sysid() as f4:
+        rc = main(["swarm", str(QUAD), *plants, "--plant", f4, *CANNOT_START,
+                   "--speed", repr(SPEED), "--out", str(out), "--quiet"])
+    assert rc == 1
+    session = read_session(out / "session.mcap")
+    exit_ev = next(r for _t, _k, _s, r in session.messages
+                   if isinstance(r, VehicleEvent) and r.event == "exit" and r.agent_id == "F4")
+    assert "no vehicle HEARTBEAT" in exit_ev.detail and "sysid 9" in exit_ev.detail
+    start = next(r for _t, _k, _s, r in session.messages
+                 if isinstance(r, ClockTick) and r.phase == "start")
+    gone = next(r for _t, _k, _s, r in session.messages
+                if isinstance(r, Presence) and r.agent_id == "F4" and not r.alive)
+    waited = (start.stamp_ns - gone.stamp_ns) / 1e9 - 0.5  # the start is 0.5 s ahead
+    print(f"cannot start: the run started {waited:.2f} s after F4 left (limit 5 s)")
+    assert waited < 5.0
+    states: dict[str, list[str]] = {}
+    for _t, _k, _s, rec in session.messages:
+        if isinstance(rec, Lifecycle):
+            states.setdefault(rec.agent_id, []).append(rec.state)
+    full = ["ready", "armed", "airborne", "engaged", "landing", "done"]
+    assert {f: states.get(f) for f in ("F1", "F2", "F3")} == dict.fromkeys(("F1", "F2", "F3"), full)
+    summary = json.loads((out / "summary.json").read_text())
+    (left,) = summary["left"]
+    assert (left["agent"], left["last_tick"]) == ("F4", -1)
+    assert left["reason"].startswith("before the run: exited with code 2: F4: no vehicle HEARTBEAT")
+
+
+def test_a_follower_that_cannot_start_stops_everyone_with_on_agent_exit_stop(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The same with --on-agent-exit stop: every child is stopped (the others land) within
+    5 s of F4 giving up, before the run starts."""
+    out = tmp_path / "stopped"
+    plants = ["--plant", "F1=mavlink-sim", "--plant", "F2=mavlink-sim", "--plant", "F3=mavlink-sim"]
+    with _wrong_sysid() as f4:
+        rc = main(["swarm", str(QUAD), *plants, "--plant", f4, *CANNOT_START,
+                   "--on-agent-exit", "stop", "--speed", repr(SPEED), "--out", str(out),
+                   "--quiet"])
+        stopped = time.time()
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: F4 exited with code 2") and "sysid 9" in err
+    # when F4 gave up: its last log line ("connecting -> done") is stamped
+    line = next(ln for ln in reversed((out / "logs" / "F4.log").read_text().splitlines())
+                if " corral.mavlink: F4: " in ln)
+    gave_up = datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f").timestamp()
+    print(f"cannot start, --on-agent-exit stop: everyone stopped {stopped - gave_up:.1f} s "
+          f"after F4 gave up (limit 5 s)")
+    assert stopped - gave_up < 5.0
+    states = {r.agent_id: r.state for _t, _k, _s, r in read_session(out / "session.mcap").messages
+              if isinstance(r, LifecycleChange)}
+    assert "engaged" not in states.values()
