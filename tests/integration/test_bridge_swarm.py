@@ -24,7 +24,14 @@ import pytest
 
 from agent.errors import WireError
 from agent.scenario import load_scenario
-from agent.wire import ClockTick, LifecycleChange, Presence, VehicleEvent, VehicleState, decode_keyed
+from agent.wire import (
+    ClockTick,
+    LifecycleChange,
+    Presence,
+    VehicleEvent,
+    VehicleState,
+    decode_keyed,
+)
 from bridge._mavlink_sims import sim_config
 from bridge.fleet import send_commands
 from corral.cli import main
@@ -331,7 +338,7 @@ def test_a_follower_that_cannot_start_is_left_out_at_once(tmp_path: Path) -> Non
     assert waited < 5.0
     states: dict[str, list[str]] = {}
     for _t, _k, _s, rec in session.messages:
-        if isinstance(rec, Lifecycle):
+        if isinstance(rec, LifecycleChange):
             states.setdefault(rec.agent_id, []).append(rec.state)
     full = ["ready", "armed", "airborne", "engaged", "landing", "done"]
     assert {f: states.get(f) for f in ("F1", "F2", "F3")} == dict.fromkeys(("F1", "F2", "F3"), full)
