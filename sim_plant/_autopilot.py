@@ -496,9 +496,13 @@ class Autopilot(Guidance):
                         self._text(SEV_INFO, self._pers.texts.landed)
             else:
                 self._ground_s = 0.0
-            return
+            if not self.landed:
+                return
+            # just landed: a disarm due at once (ArduCopter's LAND) is in this same step, so
+            # no HEARTBEAT says landed and armed (the real one never did)
+        else:
+            self._landed_s += dt_s
         self._ground_s = 0.0
-        self._landed_s += dt_s
         lim = self._limits
         auto_disarm = lim.disarm_delay_s > 0 and self._landed_s >= lim.disarm_delay_s
         texts = self._pers.texts

@@ -361,9 +361,12 @@ class Probe:
             R["error"] = "arm failed"
             return
         self.cmd("NAV_TAKEOFF 5m", M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5)
-        t_to = self.now()
+        t_to = self.R["commands"][-1]["t"]  # when the vehicle had it (vehicle time)
         self.pump(30.0, lambda: (self.alt() or 0.0) >= 4.7)
-        R["takeoff_time_to_4.7m_s"] = round(self.now() - t_to, 2)
+        # by the vehicle's stamp of the first position at 4.7 m, not when it was read: a
+        # busy machine that reads late does not move it
+        at = next((ts for ts, _tb, _x, _y, z, *_ in self.lpn if ts >= t_to and -z >= 4.7), None)
+        R["takeoff_time_to_4.7m_s"] = round(at - t_to, 2) if at is not None else None
         self.pump(3.0)
         self._leg_and_loss()
         R["alt_before_land"] = self.alt()

@@ -8,8 +8,9 @@ One test per item of the reference README's list of differences, and per item wh
 already agreed; each states its tolerance. A PX4 figure is compared with the range of the
 two reference runs, widened by the tolerance. Times are seconds from the probe's first
 message, as the reference's. The ArduCopter run uses ``--realistic`` (the real 42 s to
-armable) at 20x; the PX4 run (36 message types at ~385 msg/s, all read) at 5x. Each
-timeline runs once per module.
+armable) at 10x; the PX4 run (36 message types at ~385 msg/s, all read) at 3x (at 5x a
+loaded machine held the reader back past PX4's offboard-loss time). Each timeline runs
+once per module.
 """
 
 from __future__ import annotations
@@ -37,14 +38,14 @@ TCP = (Endpoint("tcp", "127.0.0.1", 0),)
 
 @pytest.fixture(scope="module")
 def ap() -> dict[str, Any]:
-    record = pt.run_probe(SimConfig(listen=TCP, speedup=20.0, realistic=True))
+    record = pt.run_probe(SimConfig(listen=TCP, speedup=10.0, realistic=True))
     assert record.get("error") is None, record.get("error")
     return record
 
 
 @pytest.fixture(scope="module")
 def px4() -> dict[str, Any]:
-    record = pt.run_probe(SimConfig(listen=TCP, speedup=5.0, personality="px4"))
+    record = pt.run_probe(SimConfig(listen=TCP, speedup=3.0, personality="px4"))
     assert record.get("error") is None, record.get("error")
     return record
 
