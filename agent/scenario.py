@@ -17,7 +17,6 @@ import functools
 import math
 import re
 import tomllib
-import typing
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,8 +27,8 @@ import numpy as np
 from msgspec import Meta
 from numpy.typing import NDArray
 
+from agent._validation import ID_PATTERN, ID_TEXT, Id, explain
 from agent.errors import ScenarioError
-from agent.wire import ID_PATTERN
 
 __all__ = [  # noqa: RUF022 (plain sorted(), as tests/unit/test_layout.py checks)
     "CouplingSpec", "Edge", "FollowerSpec", "GeofenceSpec", "INPUT_COMPONENTS", "LeaderSpec",
@@ -42,7 +41,6 @@ Positive = Annotated[float, Meta(gt=0)]
 NonNegative = Annotated[float, Meta(ge=0)]
 Pair = tuple[float, float]
 _ID_RE: Final = re.compile(ID_PATTERN)
-_ID_TEXT: Final = "a letter, then letters, digits, _ or -"
 _EDGE_RE: Final = re.compile(r"^\s*([A-Za-z][\w\-]*)\s*->\s*([A-Za-z][\w\-]*)\s*$")
 _KEYED: Final = ("leaders", "followers")  # tables of tables keyed by agent id
 _DIMS: Final = {"m": "inputs in B", "n": "states in exosystem.S"}  # see _says(dims=)
@@ -198,7 +196,7 @@ class _File(_Table, frozen=True):
     leaders: tuple[LeaderSpec, ...]
     followers: tuple[FollowerSpec, ...]
     topology: TopologySpec
-    swarm: Annotated[str, Meta(pattern=ID_PATTERN)]  # default: name
+    swarm: Id  # default: name
     position: Annotated[tuple[Annotated[int, Meta(ge=0)], ...], Meta(min_length=1)]  # default: all
     dt_s: Positive = 0.01
     record_every: Annotated[int, Meta(ge=1)] = 1
@@ -286,7 +284,8 @@ def scenario_from_dict(raw: dict[str, Any], src: str = "<scenario>") -> Scenario
     try:
         f = msgspec.convert(doc, _File, dec_hook=_matrix)
     except msgspec.ValidationError as exc:
-        raise _explain(exc, doc, src) from None
+        check = functools.partial(msgspec.convert, type=_File, dec_hook=_matrix)
+        raise ScenarioError(f"{src}: {explain(exc, doc, check)}") from None
     _check(f, doc, src)
     followers = tuple(msgspec.structs.replace(fo, vehicle=f.vehicle) for fo in f.followers)
     return Scenario(**{**msgspec.structs.asdict(f), "followers": followers}, source=src,
@@ -323,7 +322,7 @@ def _prepare(raw: Any, src: str) -> dict[str, Any]:
             raise _err(src, table, f"expected at least one [{table}.<id>] table")
         for key, entry in entries.items():
             if not isinstance(entry, dict) or not _ID_RE.fullmatch(key):
-                raise _err(src, f"{table}.{key}", f"expected a table named by an id ({_ID_TEXT})")
+                raise _err(src, f"{table}.{key}", f"expected a table named by {ID_TEXT}")
             if given := sorted({"id", "vehicle"} & entry.keys()):  # set by the loader
                 raise ScenarioError(f"{src}: unknown key '{table}.{key}.{given[0]}'")
             if "x0" in entry:
@@ -350,7 +349,7 @@ def _graphs(raw: Any, agents: set[str], src: str) -> dict[str, tuple[Edge, ...]]
     for name, edges in raw.items():
         where, seen = f"topology.graphs.{name}", dict[Edge, None]()
         if not _ID_RE.fullmatch(name):
-            raise _err(src, where, f"{name!r} is not a valid id ({_ID_TEXT})")
+            raise _err(src, where, f"{name!r} is not {ID_TEXT}")
         if not isinstance(edges, list) or not all(isinstance(e, str) for e in edges):
             raise _err(src, where, "expected a list of edges like \"L1->F1\" (sender->receiver)")
         for text in edges:
@@ -379,37 +378,6 @@ def _matrix(tp: Any, obj: Any) -> Matrix:
     a = np.array(obj, dtype=np.float64)
     a.setflags(write=False)
     return a
-
-
-_KINDS: Final = {"float": "a number", "int": "an integer", "str": "a string", "array": "a list",
-                 "object": "a table", "bool": "true or false"}
-
-
-def _explain(exc: msgspec.ValidationError, doc: dict[str, Any], src: str) -> ScenarioError:
-    """msgspec's message, said as ``FILE: dotted.key: expected …, found …``."""
-    text, _, at = str(exc).partition(" - at `")
-    where, node = "", typing.cast(Any, doc)
-    for name, index in re.findall(r"\.(\w+)|\[(\d+)\]", at):
-        node = node[name] if name else node[int(index)]
-        keyed = isinstance(node, dict) and "id" in node  # an agent's table, named by its key
-        where += f".{name}" if name else f".{node['id']}" if keyed else f"[{index}]"
-    where = where.lstrip(".")
-    if exc.__cause__ is not None:  # from _matrix
-        return _err(src, where, str(exc.__cause__))
-    if m := re.match(r"Object (contains unknown|missing required) field `(\w+)`", text):
-        word = "unknown" if m[1] == "contains unknown" else "missing"
-        return ScenarioError(f"{src}: {word} key {f'{where}.{m[2]}'.lstrip('.')!r}")
-    if not (m := re.fullmatch(r"Expected `([^`]+)`(.*?)(?:, got .*)?", text)):
-        return _err(src, where, text)
-    kinds = " or ".join(_KINDS.get(k, k) for k in m[1].split(" | ") if k != "null")
-    bound = re.sub(r"-?\d+\.\d+", lambda x: f"{float(x[0]):g}", m[2].strip())
-    if choices := re.fullmatch(r"matching regex '\^\((.*)\)\$'", bound):
-        expected = "one of " + ", ".join(choices[1].split("|"))
-    elif bound.startswith("matching"):  # the only other pattern is ID_PATTERN
-        expected = f"an id ({_ID_TEXT})"
-    else:
-        expected = f"{kinds} {bound}" if bound.startswith("of") else bound or kinds
-    return _err(src, where, f"expected {expected}, found {node!r}")
 
 
 def _check(f: _File, doc: dict[str, Any], src: str) -> None:

@@ -13,6 +13,7 @@ loop counts and drops. :func:`encode` refuses a NaN or an infinity.
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from dataclasses import dataclass
@@ -21,6 +22,7 @@ from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Final, Literal, get_
 import msgspec
 from msgspec import Meta
 
+from agent._validation import ID_PATTERN, Id, explain
 from agent.errors import WireError
 from agent.vehicle import Lifecycle as _Lifecycle
 
@@ -35,8 +37,6 @@ __all__ = [  # noqa: RUF022 (plain sorted())
 
 SCHEMA_VERSION: Final = 1
 MAX_PAYLOAD_BYTES: Final = 64 * 1024
-#: an agent id, or swarm name; (?!\n): Python's $ matches before a final newline, ECMA's not
-ID_PATTERN: Final = r"^[A-Za-z][A-Za-z0-9_\-]{0,63}$(?!\n)"
 _ID_RE: Final = re.compile(ID_PATTERN)
 
 
@@ -49,7 +49,6 @@ class Dims:
     position: int | None = None
 
 
-Id = Annotated[str, Meta(pattern=ID_PATTERN)]
 Count = Annotated[int, Meta(ge=0, le=2**63 - 1)]  # seq, tick, stamp_ns, deadline_misses
 Vec3 = Annotated[tuple[float, ...], Meta(min_length=3, max_length=3)]
 XVec = Annotated[tuple[float, ...], Meta(extra={"dim": "x"})]
@@ -244,7 +243,7 @@ def decode(kind: str, payload: bytes, dims: Dims | None = None) -> Record:
     try:
         rec: Record | _Version0 = decoder.decode(payload)
     except msgspec.ValidationError as exc:
-        raise WireError(_explain(_TYPES[kind], payload, str(exc))) from None
+        raise WireError(_explain(exc, kind, payload)) from None
     except (msgspec.DecodeError, RecursionError) as exc:
         at = re.search(r"\(byte (\d+)\)", str(exc))
         if at and payload[int(at[1]):].lstrip(b"-").startswith((b"NaN", b"Infinity")):
@@ -259,37 +258,15 @@ def decode(kind: str, payload: bytes, dims: Dims | None = None) -> Record:
     return rec
 
 
-def _explain(cls: type[Record], payload: bytes, text: str) -> str:
-    """msgspec's "Expected `int` >= 0 - at `$.seq`" as "seq: expected `int` >= 0", naming
-    the entry of a mapping (``weights.F1``) where msgspec writes ``[...]``."""
-    what, _, where = text.partition(" - at ")
-    what = (what[:1].lower() + what[1:]).replace(f"`str` matching regex {ID_PATTERN!r}",
-                                                 "an agent id")
-    if missing := re.fullmatch(r"object missing required field `(\w+)`", what):
-        where, what = missing[1], "missing"
-    path = where.replace("`", "").removeprefix("$.")
-    if path.startswith("key in $.") or path.endswith("[...]"):
-        path = _entry(cls, payload, path.removeprefix("key in $.").removesuffix("[...]"))
-    if path == "schema":
-        what = "not an integer" if what.startswith("expected") else what
-        return f"schema version: {what}, expected {SCHEMA_VERSION}"
-    return f"{path}: {what}" if path not in ("", "$") else what
-
-
-def _entry(cls: type[Record], payload: bytes, name: str) -> str:
-    """The first entry of mapping field ``name`` whose key or value fails its type."""
-    key_type, value_type = get_args(_FIELDS[cls][name])
-    try:  # out-of-range numbers as their text, which then fails the value's type
-        entries = _LOOSE.decode(payload)[name].items()
-    except (msgspec.DecodeError, TypeError, KeyError, AttributeError):
-        return name
-    for k, v in entries:
-        for x, t, where in ((k, key_type, f"{name} key {k!r}"), (v, value_type, f"{name}.{k}")):
-            try:
-                msgspec.convert(x, t)
-            except msgspec.ValidationError:
-                return where
-    return name
+def _explain(exc: msgspec.ValidationError, kind: str, payload: bytes) -> str:
+    try:  # out-of-range numbers as their text, which then fails the float's type
+        doc = _LOOSE.decode(payload)
+    except (msgspec.DecodeError, RecursionError):  # invalid past the field that failed
+        doc = msgspec.UNSET
+    text = explain(exc, doc, functools.partial(msgspec.convert, type=_TYPES[kind] | _Version0))
+    if text.startswith(("schema:", "missing key 'schema'")):
+        return f"schema version: expected {SCHEMA_VERSION} ({text})"
+    return text
 
 
 def decode_keyed(k: str, payload: bytes, dims: Dims | None = None) -> tuple[str, str | None, Record]:

@@ -1,0 +1,85 @@
+"""What the wire records and the scenario file share: the id type, and msgspec's
+:class:`msgspec.ValidationError` said as one line, ``dotted.path: expected …, found …``.
+
+msgspec says what it expected and where (``$.followers[1].x0``, ``$.weights[...]``,
+```key` in `$.weights```); :func:`explain` walks the document along that path to name
+each step (a mapping's entry by its key, a table in a list by its ``id``: the scenario's
+agents) and to say what it found there.
+"""
+
+from __future__ import annotations
+
+import re
+import reprlib
+from collections.abc import Callable
+from typing import Annotated, Any, Final
+
+import msgspec
+from msgspec import Meta
+
+#: an agent id, or swarm name; (?!\n): Python's $ matches before a final newline, ECMA's not
+ID_PATTERN: Final = r"^[A-Za-z][A-Za-z0-9_\-]{0,63}$(?!\n)"
+ID_TEXT: Final = "an id (a letter, then letters, digits, _ or -)"
+Id = Annotated[str, Meta(pattern=ID_PATTERN)]
+_WORDS: Final = {"float": "a number", "int": "an integer", "str": "a string", "array": "a list",
+                 "object": "a table", "bool": "true or false"}
+
+
+def explain(exc: msgspec.ValidationError, doc: Any, check: Callable[[Any], object]) -> str:
+    """``exc`` (raised on ``doc``) as ``path: expected …, found …``, ``unknown key 'path'``
+    or ``missing key 'path'``. ``check(doc)`` validates a document as the one that raised
+    (on a copy whose mappings it narrows, to find the entry that fails); ``doc`` is
+    ``msgspec.UNSET`` where it cannot be read. Never raises."""
+    text, _, at = str(exc).partition(" - at ")
+    on_key = at.startswith("`key` in ")
+    path, node = "", doc
+    steps = re.findall(r"\.(\w+)|\[(\d+|\.\.\.)\]", at.rpartition("$")[2])
+    for i, (name, index) in enumerate(steps + [("", "...")] * on_key):
+        if index != "...":
+            node = _step(node, name or int(index))
+            keyed = isinstance(node, dict) and isinstance(node.get("id"), str) and not name
+            path += f".{name}" if name else f".{node['id']}" if keyed else f"[{index}]"
+        elif (key := _failing(doc, node, check, at)) is msgspec.UNSET:
+            node = msgspec.UNSET
+        elif on_key and i == len(steps):  # the key itself fails
+            path, node = f"{path} key {key!r}", key
+        else:
+            path, node = f"{path}.{key}", node[key]
+    path = path.lstrip(".")
+    if exc.__cause__ is not None:  # raised by a dec_hook: its message says it all
+        return f"{path}: {exc.__cause__}"
+    if m := re.match(r"Object (contains unknown|missing required) field `(\w+)`", text):
+        word = "unknown" if m[1].startswith("contains") else "missing"
+        return f"{word} key {f'{path}.{m[2]}'.lstrip('.')!r}"
+    if not (m := re.fullmatch(r"Expected `([^`]+)`(.*?)(?:, got .*)?", text)):
+        return f"{path or 'document'}: {text[:1].lower()}{text[1:]}"
+    kinds = " or ".join(_WORDS.get(k, k) for k in m[1].split(" | ") if k != "null")
+    bound = re.sub(r"-?\d+\.\d+", lambda x: f"{float(x[0]):g}", m[2].strip())
+    if choices := re.fullmatch(r"matching regex '\^\((.*)\)\$'", bound):
+        expected = "one of " + ", ".join(choices[1].split("|"))
+    elif bound == f"matching regex {ID_PATTERN!r}":
+        expected = ID_TEXT
+    else:
+        expected = f"{kinds} {bound}" if bound.startswith(("of", "matching")) else bound or kinds
+    found = "" if node is msgspec.UNSET else f", found {reprlib.repr(node)}"
+    return f"{path or 'document'}: expected {expected}{found}"
+
+
+def _step(node: Any, at: str | int) -> Any:
+    try:
+        return node[at]
+    except (KeyError, IndexError, TypeError):
+        return msgspec.UNSET
+
+
+def _failing(doc: Any, mapping: Any, check: Callable[[Any], object], at: str) -> Any:
+    """The first key of ``mapping`` (inside ``doc``) that alone still fails ``at``."""
+    for key, value in list(mapping.items()) if isinstance(mapping, dict) else ():
+        mapping.clear()
+        mapping[key] = value
+        try:
+            check(doc)
+        except msgspec.ValidationError as exc:
+            if str(exc).partition(" - at ")[2] == at:
+                return key
+    return msgspec.UNSET
