@@ -8,12 +8,13 @@ in-memory buses), ``plant`` (plant backends by URI scheme, found through entry p
 ``runtime`` (agents and the clock on a bus), ``inbox`` (what bus callbacks hand to an
 agent's loop), ``lockstep`` and ``realtime`` (the two clocks' protocols), ``safety``
 (the safety filter: a barrier QP on each follower's command), ``metrics``, ``generate``,
-``errors``.
+``errors``, ``overrides`` (``--set KEY=VALUE``), ``vehicle`` (the vehicle vocabulary and
+the scenario's ``[vehicle]`` table).
 Imports ``sim_plant`` only, in any form.
 """
 
 __all__ = [
     "bus", "core", "coupling", "engine", "errors", "generate", "graph", "inbox", "lockstep",
-    "metrics", "observer", "plant", "realtime", "runtime", "safety", "scenario", "synthesis",
-    "topology", "trigger", "wire",
+    "metrics", "observer", "overrides", "plant", "realtime", "runtime", "safety", "scenario",
+    "synthesis", "topology", "trigger", "vehicle", "wire",
 ]

@@ -1,5 +1,7 @@
-"""What the wire records and the scenario file share: the id type, and msgspec's
-:class:`msgspec.ValidationError` said as one line, ``dotted.path: expected …, found …``.
+"""What the wire records and the scenario file's tables share: the id type, the
+building blocks of a table (:class:`Table`, :func:`one_of`, :func:`says` and :func:`said`
+for what a type cannot say), and msgspec's :class:`msgspec.ValidationError` said as one
+line, ``dotted.path: expected …, found …``.
 
 msgspec says what it expected and where (``$.followers[1].x0``, ``$.weights[...]``,
 ```key` in `$.weights```); :func:`explain` walks the document along that path to name
@@ -9,6 +11,7 @@ agents) and to say what it found there.
 
 from __future__ import annotations
 
+import functools
 import re
 import reprlib
 from collections.abc import Callable
@@ -21,8 +24,26 @@ from msgspec import Meta
 ID_PATTERN: Final = r"^[A-Za-z][A-Za-z0-9_\-]{0,63}$(?!\n)"
 ID_TEXT: Final = "an id (a letter, then letters, digits, _ or -)"
 Id = Annotated[str, Meta(pattern=ID_PATTERN)]
+Positive = Annotated[float, Meta(gt=0)]
+NonNegative = Annotated[float, Meta(ge=0)]
+Pair = tuple[float, float]
 _WORDS: Final = {"float": "a number", "int": "an integer", "str": "a string", "array": "a list",
                  "object": "a table", "bool": "true or false"}
+
+
+class Table(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """One table of a scenario file: a field per key; any other key is an error. (Each
+    subclass says ``frozen=True`` again for mypy; msgspec inherits it.)"""
+
+
+def one_of(*options: str) -> Meta:
+    """A string that is one of ``options`` (a pattern: msgspec's error then lists them)."""
+    return Meta(pattern=f"^({'|'.join(options)})$")
+
+
+def says(**extra: Any) -> Meta:
+    """What a key's type cannot say, for a check by hand (:func:`said`)."""
+    return Meta(extra=extra)
 
 
 def explain(exc: msgspec.ValidationError, doc: Any, check: Callable[[Any], object]) -> str:
@@ -63,6 +84,14 @@ def explain(exc: msgspec.ValidationError, doc: Any, check: Callable[[Any], objec
         expected = f"{kinds} {bound}" if bound.startswith(("of", "matching")) else bound or kinds
     found = "" if node is msgspec.UNSET else f", found {reprlib.repr(node)}"
     return f"{path or 'document'}: expected {expected}{found}"
+
+
+@functools.cache
+def said(cls: type, what: str) -> dict[str, Any]:
+    """``{field: value}`` for each field of struct ``cls`` whose type carries
+    ``says(what=value)`` (or ``Meta(extra=…)``): what the type cannot say."""
+    return {f.name: m.extra[what] for f in msgspec.structs.fields(cls)
+            for m in getattr(f.type, "__metadata__", ()) if what in (m.extra or {})}
 
 
 def _step(node: Any, at: str | int) -> Any:

@@ -1,18 +1,16 @@
 """Scenario files: loaded, overridden, validated once, then immutable.
 
-Each table of a scenario file (see ``scenarios/paper.toml``) is declared once below, as a
-frozen ``msgspec.Struct``: a field per key, with its type, bounds and default.
-:func:`load_scenario` applies ``--set KEY=VALUE`` overrides by dotted path, decodes the
-file with ``msgspec.convert`` and checks by hand what a type cannot say (``_check``:
-shapes in n and m, cross-field rules; ``_prepare``: edges naming agents, non-finite
-numbers). :attr:`Scenario.resolved` comes from the same declarations. Any problem raises
-:class:`~agent.errors.ScenarioError` naming the file and the dotted key. Synthesis and
-graph checks are separate steps (:mod:`agent.synthesis`, :mod:`agent.graph`).
-"""
+Each table of a scenario file (``scenarios/paper.toml``) is a frozen ``msgspec.Struct``,
+declared once (the ``[vehicle]`` table in :mod:`agent.vehicle`): a field per key, with its
+type, bounds and default. :func:`load_scenario` applies the ``--set`` overrides
+(:mod:`agent.overrides`), decodes with ``msgspec.convert``, then checks what a type cannot
+say (``_check``: shapes in n and m, cross-field rules; ``_prepare``: edges naming agents,
+non-finite numbers). :attr:`Scenario.resolved` comes from the same declarations. A problem
+raises :class:`~agent.errors.ScenarioError` naming the file and the dotted key; synthesis
+and graph checks come after (:mod:`agent.synthesis`, :mod:`agent.graph`)."""
 
 from __future__ import annotations
 
-import copy
 import functools
 import math
 import re
@@ -27,48 +25,32 @@ import numpy as np
 from msgspec import Meta
 from numpy.typing import NDArray
 
-from agent._validation import ID_PATTERN, ID_TEXT, Id, explain
+from agent._validation import (
+    ID_TEXT,
+    Id,
+    NonNegative,
+    Pair,
+    Positive,
+    Table,
+    explain,
+    one_of,
+    said,
+    says,
+)
 from agent.errors import ScenarioError
+from agent.overrides import apply_overrides, parse_override
+from agent.vehicle import GeofenceSpec, VehicleSpec
 
-__all__ = [  # noqa: RUF022 (plain sorted(), as tests/unit/test_layout.py checks)
-    "CouplingSpec", "Edge", "FollowerSpec", "GeofenceSpec", "INPUT_COMPONENTS", "LeaderSpec",
-    "STATE_COMPONENTS", "Scenario", "TopologySpec", "TriggerSpec", "VehicleSpec",
-    "apply_overrides", "load_scenario", "parse_override",
+__all__ = [
+    "CouplingSpec", "Edge", "FollowerSpec", "LeaderSpec", "Scenario", "TopologySpec",
+    "TriggerSpec",
+    "load_scenario",
 ]
 
 Matrix = NDArray[np.float64]  # read-only, from a list of numbers (a vector) or of rows
-Positive = Annotated[float, Meta(gt=0)]
-NonNegative = Annotated[float, Meta(ge=0)]
-Pair = tuple[float, float]
-_ID_RE: Final = re.compile(ID_PATTERN)
 _EDGE_RE: Final = re.compile(r"^\s*([A-Za-z][\w\-]*)\s*->\s*([A-Za-z][\w\-]*)\s*$")
 _KEYED: Final = ("leaders", "followers")  # tables of tables keyed by agent id
-_DIMS: Final = {"m": "inputs in B", "n": "states in exosystem.S"}  # see _says(dims=)
-#: what an entry of ``vehicle.state`` may name: a NED position or velocity component
-STATE_COMPONENTS: Final = ("north", "east", "down", "v_north", "v_east", "v_down")
-#: what an entry of ``vehicle.input`` may name: all velocity or all acceleration setpoints
-INPUT_COMPONENTS: Final = ("v_north", "v_east", "v_down", "a_north", "a_east", "a_down")
-
-
-def _one_of(*options: str) -> Meta:
-    return Meta(pattern=f"^({'|'.join(options)})$")
-
-
-def _says(**extra: Any) -> Meta:
-    """What a key's type cannot say, for ``_check``: ``dims``, a matrix's shape in n states
-    and m inputs; ``shapes``, the geofence shapes that take the key; ``interval``."""
-    return Meta(extra=extra)
-
-
-@functools.cache
-def _said(cls: type, what: str) -> dict[str, Any]:
-    return {f.name: m.extra[what] for f in msgspec.structs.fields(cls)
-            for m in getattr(f.type, "__metadata__", ()) if what in (m.extra or {})}
-
-
-class _Table(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """One table of a scenario file: a field per key; any other key is an error. (Each
-    subclass says ``frozen=True`` again for mypy; msgspec inherits it.)"""
+_DIMS: Final = {"m": "inputs in B", "n": "states in exosystem.S"}  # see says(dims=…)
 
 
 @dataclass(frozen=True)
@@ -82,77 +64,26 @@ class Edge:
         return f"{self.sender}->{self.receiver}"
 
 
-class GeofenceSpec(_Table, frozen=True):
-    """The companion-side fence, in the swarm's NED frame (altitudes above the vehicle's
-    own origin). ``shape`` "none" disables it; a box uses ``north_m`` and ``east_m``, a
-    cylinder ``center_m`` and ``radius_m``, both ``altitude_m`` and ``margin_m``. Another
-    shape's key is an unknown key; a key with an unbounded default is required."""
-
-    shape: Annotated[str, _one_of("none", "box", "cylinder")] = "none"
-    north_m: Annotated[Pair, _says(shapes=("box",), interval=1)] = (-math.inf, math.inf)
-    east_m: Annotated[Pair, _says(shapes=("box",), interval=1)] = (-math.inf, math.inf)
-    center_m: Annotated[Pair, _says(shapes=("cylinder",))] = (0.0, 0.0)
-    radius_m: Annotated[float, Meta(gt=0), _says(shapes=("cylinder",))] = math.inf
-    altitude_m: Annotated[tuple[NonNegative, NonNegative],
-                          _says(shapes=("box", "cylinder"), interval=1)] = (0.5, 120.0)
-    margin_m: Annotated[float, Meta(ge=0), _says(shapes=("box", "cylinder"))] = 1.0
+class LeaderSpec(Table, frozen=True):
+    id: Id  # the table's key
+    v0: Annotated[Matrix, says(dims="n")]
 
 
-class VehicleSpec(_Table, frozen=True):
-    """How a follower's controller maps onto a MAVLink vehicle (the ``[vehicle]`` table).
-
-    ``state[i]`` names the NED component that is ``x[i]``; ``input[j]`` the setpoint
-    component that is ``u[j]`` (all velocities: type mask 0x0DC7, or all accelerations:
-    0x0C3F). Axes not in ``input`` are held by the bridge (altitude at the follower's
-    ``altitude_m``). Frame "gps" places vehicles by GLOBAL_POSITION_INT around ``origin``,
-    "local" by each follower's ``origin_ned_m``. Times are in the vehicle's seconds.
-    """
-
-    state: tuple[Annotated[str, _one_of(*STATE_COMPONENTS)], ...]  # n of them
-    input: tuple[Annotated[str, _one_of(*INPUT_COMPONENTS)], ...]  # m of them
-    frame: Annotated[str, _one_of("gps", "local")] = "gps"
-    origin: tuple[Annotated[float, Meta(ge=-90, le=90)],  # latitude, longitude (deg)
-                  Annotated[float, Meta(ge=-180, le=180)]] | None = None
-    max_velocity_m_s: tuple[Positive, Positive, Positive] = (3.0, 3.0, 1.0)  # N, E, D
-    max_acceleration_m_s2: tuple[Positive, Positive, Positive] = (2.0, 2.0, 1.0)
-    reject_factor: Annotated[float, Meta(ge=1)] = 20.0  # |u| above this x its limit: hold
-    hold_gain_per_s: Positive = 1.0  # P gain of the bridge's hold of axes not in `input`
-    telemetry_timeout_s: Positive = 1.0
-    bus_timeout_s: Positive = 3.0
-    connect_timeout_s: Positive = 120.0
-    arm_timeout_s: Positive = 60.0
-    takeoff_timeout_s: Positive = 60.0
-    land_timeout_s: Positive = 120.0
-    exit_action: Annotated[str, _one_of("land", "hold")] = "land"  # on leaving the plant
-    telemetry_hz: Annotated[float, Meta(gt=0, le=50)] = 5.0
-    geofence: GeofenceSpec = GeofenceSpec()
-
-    @property
-    def input_kind(self) -> str:
-        """``"velocity"`` or ``"acceleration"``."""
-        return "acceleration" if self.input[0].startswith("a_") else "velocity"
-
-
-class LeaderSpec(_Table, frozen=True):
-    id: str  # the table's key
-    v0: Annotated[Matrix, _says(dims="n")]
-
-
-class FollowerSpec(_Table, frozen=True):
-    id: str  # the table's key
-    A: Annotated[Matrix, _says(dims="nn")]
-    B: Annotated[Matrix, _says(dims="nm")]
-    x0: Annotated[Matrix, _says(dims="n")]
-    eta0: Annotated[Matrix, _says(dims="n")]  # default: x0
-    K1: Annotated[Matrix | None, _says(dims="mn")] = None  # None: computed by LQR
+class FollowerSpec(Table, frozen=True):
+    id: Id  # the table's key
+    A: Annotated[Matrix, says(dims="nn")]
+    B: Annotated[Matrix, says(dims="nm")]
+    x0: Annotated[Matrix, says(dims="n")]
+    eta0: Annotated[Matrix, says(dims="n")]  # default: x0
+    K1: Annotated[Matrix | None, says(dims="mn")] = None  # None: computed by LQR
     plant: str = "linear:"  # plant backend URI
     altitude_m: Positive | None = None  # vehicle: flight altitude above its origin
     origin_ned_m: Pair = (0.0, 0.0)  # vehicle, frame "local": its origin
     vehicle: VehicleSpec | None = None  # the scenario's [vehicle] table (set by the loader)
 
 
-class CouplingSpec(_Table, frozen=True):
-    law: Annotated[str, _one_of("fixed", "variable")] = "fixed"
+class CouplingSpec(Table, frozen=True):
+    law: Annotated[str, one_of("fixed", "variable")] = "fixed"
     weight: Positive = 1.0
     beta_hat: Positive = 0.3
     gamma1: Positive = 0.2
@@ -161,33 +92,33 @@ class CouplingSpec(_Table, frozen=True):
     a_max: Annotated[float, Meta(ge=1)] = 5.0
 
 
-class TriggerSpec(_Table, frozen=True):
-    rule: Annotated[str, _one_of("periodic", "relative", "mixed")] = "periodic"
+class TriggerSpec(Table, frozen=True):
+    rule: Annotated[str, one_of("periodic", "relative", "mixed")] = "periodic"
     sigma: NonNegative = 0.05
     eps0: NonNegative = 0.01
-    hold: Annotated[str, _one_of("zoh", "model")] = "zoh"
+    hold: Annotated[str, one_of("zoh", "model")] = "zoh"
     max_silence_s: Positive | None = 1.0  # None (0, "none" or false in the file): no heartbeat
 
 
-class TopologySpec(_Table, frozen=True):
-    graphs: Mapping[str, tuple[Edge, ...]]  # NAME = ["SENDER->RECEIVER", ...]
+class TopologySpec(Table, frozen=True):
+    graphs: Mapping[Id, tuple[Edge, ...]]  # NAME = ["SENDER->RECEIVER", ...]
     graph: str  # fixed: the graph; range: the candidate edges (default: the first graph)
     sequence: Annotated[tuple[str, ...], Meta(min_length=1)]  # schedule (default: all graphs)
-    switching: Annotated[str, _one_of("fixed", "schedule", "range")] = "fixed"
+    switching: Annotated[str, one_of("fixed", "schedule", "range")] = "fixed"
     dwell_s: Positive = 1.0
     radius: Positive = math.inf  # range: required
     hysteresis: NonNegative = 0.0
 
 
-class Exosystem(_Table, frozen=True):
-    S: Annotated[Matrix, _says(dims="nn")]
+class Exosystem(Table, frozen=True):
+    S: Annotated[Matrix, says(dims="nn")]
 
 
-class Observer(_Table, frozen=True):
+class Observer(Table, frozen=True):
     gamma: Positive = 1.0
 
 
-class _File(_Table, frozen=True):
+class _File(Table, frozen=True):
     """The top level of a scenario file."""
 
     name: str
@@ -236,31 +167,6 @@ class Scenario(_File, frozen=True, kw_only=True):
     @property
     def leader_ids(self) -> tuple[str, ...]:
         return tuple(ld.id for ld in self.leaders)
-
-
-def parse_override(text: str) -> tuple[str, Any]:
-    """Parse ``KEY=VALUE``; VALUE is read as a TOML value, else taken as a string."""
-    key, sep, value = text.partition("=")
-    key = key.strip()
-    if not sep or not key or any(not part for part in key.split(".")):
-        raise ScenarioError(f"--set {text!r}: expected KEY=VALUE with a dotted KEY")
-    try:
-        return key, tomllib.loads(f"v = {value}")["v"]
-    except tomllib.TOMLDecodeError:
-        return key, value.strip()
-
-
-def apply_overrides(raw: dict[str, Any], overrides: list[tuple[str, Any]]) -> dict[str, Any]:
-    """A copy of ``raw`` with each dotted-path override set (tables created as needed)."""
-    out = copy.deepcopy(raw)
-    for key, value in overrides:
-        node, (*parts, last) = out, key.split(".")
-        for part in parts:
-            node = node.setdefault(part, {})
-            if not isinstance(node, dict):
-                raise ScenarioError(f"--set {key}: {part!r} is not a table")
-        node[last] = value
-    return out
 
 
 def load_scenario(path: str | Path, overrides: list[str] | None = None) -> Scenario:
@@ -321,7 +227,7 @@ def _prepare(raw: Any, src: str) -> dict[str, Any]:
         if not isinstance(entries := doc.get(table), dict) or not entries:
             raise _err(src, table, f"expected at least one [{table}.<id>] table")
         for key, entry in entries.items():
-            if not isinstance(entry, dict) or not _ID_RE.fullmatch(key):
+            if not isinstance(entry, dict):
                 raise _err(src, f"{table}.{key}", f"expected a table named by {ID_TEXT}")
             if given := sorted({"id", "vehicle"} & entry.keys()):  # set by the loader
                 raise ScenarioError(f"{src}: unknown key '{table}.{key}.{given[0]}'")
@@ -348,8 +254,6 @@ def _graphs(raw: Any, agents: set[str], src: str) -> dict[str, tuple[Edge, ...]]
     graphs: dict[str, tuple[Edge, ...]] = {}
     for name, edges in raw.items():
         where, seen = f"topology.graphs.{name}", dict[Edge, None]()
-        if not _ID_RE.fullmatch(name):
-            raise _err(src, where, f"{name!r} is not {ID_TEXT}")
         if not isinstance(edges, list) or not all(isinstance(e, str) for e in edges):
             raise _err(src, where, "expected a list of edges like \"L1->F1\" (sender->receiver)")
         for text in edges:
@@ -388,11 +292,11 @@ def _check(f: _File, doc: dict[str, Any], src: str) -> None:
             raise _err(src, key, msg)
 
     sizes: dict[str, int] = {}  # n: the rows of exosystem.S; m: the columns of a follower's B
-    specs: list[tuple[str, _Table]] = [("exosystem", f.exosystem), *(
+    specs: list[tuple[str, Table]] = [("exosystem", f.exosystem), *(
         (f"{t}.{s.id}", s) for t in _KEYED for s in getattr(f, t))]
     for where, spec in specs:
         sizes = {"n": sizes["n"]} if sizes else {}
-        for key, dims in _said(type(spec), "dims").items():
+        for key, dims in said(type(spec), "dims").items():
             if (a := getattr(spec, key)) is None:
                 continue
             for d, got in zip(dims, a.shape, strict=False):
@@ -428,30 +332,12 @@ def _check(f: _File, doc: dict[str, Any], src: str) -> None:
          "expected a radius (m) with switching = \"range\"")
     if (v := f.vehicle) is None:
         return
-    for key, names, size in (("state", v.state, n), ("input", v.input, f.followers[0].B.shape[1])):
-        need(len(names) == size, f"vehicle.{key}",
-             f"expected {size} components (one per {key} entry), found {len(names)}")
-        need(len(set(names)) == size, f"vehicle.{key}",
-             f"expected distinct components, found {list(names)}")
-    need(len({c[:2] for c in v.input}) == 1, "vehicle.input", f"expected all velocity (v_...) or "
-         f"all acceleration (a_...) setpoints, found {list(v.input)}")
-    need(v.frame != "gps" or v.origin is not None, "vehicle.origin",
-         "required with frame = \"gps\" (the swarm frame's latitude, longitude in degrees)")
-    need(v.frame == "gps" or v.origin is None, "vehicle.origin", "only with frame = \"gps\" "
-         "(frame \"local\" places each vehicle by its followers.<id>.origin_ned_m)")
+    for problem in v.problems(n, f.followers[0].B.shape[1], doc["vehicle"].get("geofence", {})):
+        raise ScenarioError(f"{src}: {problem}")
     need(silence is None or v.bus_timeout_s > silence, "vehicle.bus_timeout_s",
          f"expected more than trigger.max_silence_s ({silence} s: a quiet neighbour is not "
          f"a lost bus), found {v.bus_timeout_s:g}")
-    fence, given = v.geofence, doc["vehicle"].get("geofence", {})
-    for key, shapes in _said(GeofenceSpec, "shapes").items():
-        where = f"vehicle.geofence.{key}"
-        if key in given and fence.shape not in shapes:
-            raise ScenarioError(f"{src}: unknown key '{where}' (not with shape {fence.shape!r})")
-        need(fence.shape not in shapes or bool(np.isfinite(getattr(fence, key)).all()), where,
-             f"required with shape {fence.shape!r}")
-        if key in _said(GeofenceSpec, "interval"):
-            lo, hi = getattr(fence, key)
-            need(lo < hi, where, f"expected [low, high] with low < high, found [{lo:g}, {hi:g}]")
+    fence = v.geofence
     lo, hi = fence.altitude_m
     for x in f.followers:
         need(fence.shape == "none" or x.altitude_m is None or lo <= x.altitude_m <= hi,
@@ -477,7 +363,7 @@ def _resolved(f: _File) -> dict[str, Any]:
     out["topology"]["graphs"] = {g: [str(e) for e in es] for g, es in f.topology.graphs.items()}
     out["trigger"].setdefault("max_silence_s", 0)  # no heartbeat, as the file says it
     if f.vehicle is not None:
-        shape, takes = f.vehicle.geofence.shape, _said(GeofenceSpec, "shapes")
+        shape, takes = f.vehicle.geofence.shape, said(GeofenceSpec, "shapes")
         out["vehicle"]["geofence"] = {k: v for k, v in out["vehicle"]["geofence"].items()
                                       if shape in takes.get(k, [shape])}
     return out

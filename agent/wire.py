@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Final, Literal, get_
 import msgspec
 from msgspec import Meta
 
-from agent._validation import ID_PATTERN, Id, explain
+from agent._validation import ID_PATTERN, Id, explain, said
 from agent.errors import WireError
 from agent.vehicle import Lifecycle as _Lifecycle
 
@@ -209,10 +209,7 @@ _TYPES: Final[dict[str, type[Record]]] = {  # kind (as in its key) -> type, and 
 for _kind, _type in _TYPES.items():
     _type.kind = _kind
 _DECODERS: Final = {k: msgspec.json.Decoder(t | _Version0) for k, t in _TYPES.items()}
-_FIELDS: Final = {t: {f.name: f.type for f in msgspec.structs.fields(t)} for t in _TYPES.values()}
-_SIZED: Final = {t: [(name, m.extra["dim"]) for name, tp in fs.items()  # the Dims of each
-                     for m in getattr(tp, "__metadata__", ()) if "dim" in (m.extra or {})]
-                 for t, fs in _FIELDS.items()}
+_SIZED: Final = {t: said(t, "dim") for t in _TYPES.values()}  # field -> its length in Dims
 #: schema name in MCAP -> record kind (``corral.Lifecycle``: LifecycleChange's first name)
 KIND_OF_SCHEMA: Final = {"corral.Lifecycle" if t is LifecycleChange else f"corral.{t.__name__}": k
                          for k, t in _TYPES.items()}
@@ -243,7 +240,14 @@ def decode(kind: str, payload: bytes, dims: Dims | None = None) -> Record:
     try:
         rec: Record | _Version0 = decoder.decode(payload)
     except msgspec.ValidationError as exc:
-        raise WireError(_explain(exc, kind, payload)) from None
+        try:  # out-of-range numbers as their text, which then fails the float's type
+            doc = _LOOSE.decode(payload)
+        except (msgspec.DecodeError, RecursionError):  # invalid past the field that failed
+            doc = msgspec.UNSET
+        text = explain(exc, doc, functools.partial(msgspec.convert, type=decoder.type))
+        if text.startswith(("schema:", "missing key 'schema'")):
+            text = f"schema version: expected {SCHEMA_VERSION} ({text})"
+        raise WireError(text) from None
     except (msgspec.DecodeError, RecursionError) as exc:
         at = re.search(r"\(byte (\d+)\)", str(exc))
         if at and payload[int(at[1]):].lstrip(b"-").startswith((b"NaN", b"Infinity")):
@@ -251,30 +255,17 @@ def decode(kind: str, payload: bytes, dims: Dims | None = None) -> Record:
         raise WireError(f"not valid JSON: {exc}") from None
     if isinstance(rec, _Version0):
         raise WireError(f"schema version 0, expected {SCHEMA_VERSION}")
-    for name, dim in _SIZED[type(rec)] if dims is not None else ():
+    for name, dim in _SIZED[type(rec)].items() if dims is not None else ():
         want, found = getattr(dims, dim), len(getattr(rec, name))
         if want is not None and found != want:
             raise WireError(f"{name}: expected {want} entries, found {found}")
     return rec
 
 
-def _explain(exc: msgspec.ValidationError, kind: str, payload: bytes) -> str:
-    try:  # out-of-range numbers as their text, which then fails the float's type
-        doc = _LOOSE.decode(payload)
-    except (msgspec.DecodeError, RecursionError):  # invalid past the field that failed
-        doc = msgspec.UNSET
-    text = explain(exc, doc, functools.partial(msgspec.convert, type=_TYPES[kind] | _Version0))
-    if text.startswith(("schema:", "missing key 'schema'")):
-        return f"schema version: expected {SCHEMA_VERSION} ({text})"
-    return text
-
-
 def decode_keyed(k: str, payload: bytes, dims: Dims | None = None) -> tuple[str, str | None, Record]:
     """Decode a payload received on key ``k``: ``(kind, sender, record)``; the kind comes
     from the key, whose id must be the record's ``agent_id``. Raises :class:`WireError`."""
-    _swarm, kind, sender = parse_key(k)
-    if kind == "alive":
-        raise WireError(f"{k}: liveliness keys carry no payload")
+    _swarm, kind, sender = parse_key(k)  # "alive" too: an unknown record kind
     rec = decode(kind, payload, dims)
     if sender is not None and (found := getattr(rec, "agent_id", sender)) != sender:
         raise WireError(f"agent_id {found!r} differs from the key's {sender!r}")
@@ -295,10 +286,9 @@ def json_schema(kind: str) -> dict[str, Any]:
             "title": _TITLE[kind]}
 
 
-#: key kinds, and whether their keys end in an agent id
-_KEY_KINDS: Final = {**dict.fromkeys(("beacon", "leader", "telemetry", "ack", "alive", "cmd",
-                                      "vehicle", "lifecycle", "event"), True),
-                     "topology": False, "clock": False}
+#: key kinds (a record's, and ``alive``: liveliness tokens), and whether they end in an id
+_KEY_KINDS: Final = {k: "agent_id" in t.__struct_fields__ for k, t in _TYPES.items()
+                     if t is not Presence} | {"alive": True}
 
 
 def _ident(value: str, field: str) -> str:

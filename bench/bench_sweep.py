@@ -74,7 +74,8 @@ def _cpu() -> float:
 
 
 def _overhead(quick: bool) -> list[dict[str, Any]]:
-    from agent.scenario import apply_overrides, scenario_from_dict
+    from agent.overrides import apply_overrides
+    from agent.scenario import scenario_from_dict
     from corral._sweep_axes import parse_grid, plan
     from corral._sweep_point import run_point
     from corral.sweep import _base, _dask, run_sweep

@@ -29,8 +29,7 @@ from typing import Final
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from agent.errors import PlantError
-from agent.scenario import VehicleSpec
-from agent.vehicle import wall_limit_s
+from agent.vehicle import VehicleSpec, wall_limit_s
 from bridge._mavlink_link import MavLink, VehicleView
 from sim_plant.mavlink_vocabulary import (
     FORCE_DISARM,

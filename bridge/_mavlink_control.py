@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from agent.scenario import GeofenceSpec, VehicleSpec
+from agent.vehicle import GeofenceSpec, VehicleSpec
 
 __all__ = [
     "ACCELERATION_MASK",

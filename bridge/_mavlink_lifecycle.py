@@ -23,8 +23,8 @@ import time
 
 from agent.errors import PlantError
 from agent.plant import PlantPort
-from agent.scenario import FollowerSpec, VehicleSpec
-from agent.vehicle import ONLY_BY, TRANSITIONS, Lifecycle, wall_limit_s
+from agent.scenario import FollowerSpec
+from agent.vehicle import ONLY_BY, TRANSITIONS, Lifecycle, VehicleSpec, wall_limit_s
 from agent.wire import EventKind, VehicleEvent
 from agent.wire import LifecycleChange as LifecycleRecord
 from bridge._mavlink_autopilot import Autopilot, Dialect

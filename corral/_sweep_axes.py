@@ -2,7 +2,7 @@
 
 ``--grid KEY=V1,V2,...`` splits its values at the commas that are outside brackets and
 quotes (``followers.F1.x0=[1,2],[3,4]`` is two values) and reads each one as ``--set``
-does (:func:`agent.scenario.parse_override`: a TOML value, else a string). ``--random
+does (:func:`agent.overrides.parse_override`: a TOML value, else a string). ``--random
 KEY=uniform(a,b)|normal(mu,sd)|choice(v1,...)`` draws ``--samples`` values from a
 ``numpy`` generator seeded by ``--seed``; a value has the shape of the key's value in the
 scenario (``followers.F1.x0`` draws two numbers), and ``a``, ``b`` may be lists of that
@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from agent.errors import ScenarioError
-from agent.scenario import apply_overrides, parse_override
+from agent.overrides import apply_overrides, parse_override
 
 __all__ = ["Axis", "Point", "cell", "expand_key", "parse_grid", "parse_random", "plan", "point_raw",
            "split_top"]

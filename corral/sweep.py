@@ -35,7 +35,8 @@ from pathlib import Path
 from typing import Any
 
 from agent.errors import CorralError, ScenarioError
-from agent.scenario import apply_overrides, parse_override, scenario_from_dict
+from agent.overrides import apply_overrides, parse_override
+from agent.scenario import scenario_from_dict
 from corral._sweep_axes import (
     Axis,
     Point,

@@ -48,7 +48,8 @@ from agent.core import FollowerCore
 from agent.coupling import edge_weights
 from agent.errors import ScenarioError
 from agent.observer import predict
-from agent.scenario import Scenario, apply_overrides, parse_override, scenario_from_dict
+from agent.overrides import apply_overrides, parse_override
+from agent.scenario import Scenario, scenario_from_dict
 from agent.synthesis import synthesise_follower
 from agent.topology import active_graph_name, distances, stamp_ns
 from agent.wire import Beacon, ClockTick, LeaderState, Telemetry

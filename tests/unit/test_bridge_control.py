@@ -9,7 +9,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from agent.scenario import GeofenceSpec, load_scenario
+from agent.scenario import load_scenario
+from agent.vehicle import GeofenceSpec
 from bridge._mavlink_autopilot import ARDUPILOT, PX4
 from bridge._mavlink_control import (
     ACCELERATION_MASK,
