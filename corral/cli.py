@@ -4,6 +4,11 @@ Every subcommand is ``main(argv) -> int``: 0 on success, 2 with one line
 ``error: ...`` on stderr for bad input (never a traceback), 130 on Ctrl-C. Heavy
 modules (Zenoh, matplotlib, the MAVLink bridge) are imported inside the subcommands that
 need them, so ``corral check`` starts fast.
+
+One module, the command line, though over 400 lines: each subcommand is a short function
+that parses, hands over to the module doing the work and maps its errors to the exit
+status, and the parser table beside them is the one place every flag is declared (the
+recorded-session subcommands are in :mod:`corral.cli_sessions`).
 """
 
 from __future__ import annotations

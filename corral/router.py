@@ -16,6 +16,10 @@
 
 Zenoh's own configuration is passed through, never re-modelled (docs/deploy.md says
 what each file in ``deploy/zenoh/`` is for).
+
+One module, though just over 400 lines: the three are what a multi-host deployment is set
+up with, and the certificates' names, the ACL's subjects and the router's config go
+together.
 """
 
 from __future__ import annotations

@@ -10,6 +10,10 @@ waited for after its last telemetry: its rows are NaN from there, and the metric
 those of the followers still flying. Times are seconds from the first complete tick.
 
 JSON output never holds NaN: what cannot be computed is ``null``.
+
+One concept, the run's figures from its file, though over 400 lines: aligning the records
+into a :class:`Series` (who flew which tick, who left) is the first half of computing them,
+and the report and the verdict read the same series.
 """
 
 from __future__ import annotations

@@ -20,6 +20,11 @@ tabulates what is modelled and what is not. In particular:
   disarms the same way and then reports AUTO.LOITER.
 
 Threading: owned by the simulator's loop thread; nothing here locks.
+
+One concept, the flight controller's state machine, though over 400 lines: modes, arming,
+failsafes and land detection read and change the same state each tick, so they stay
+together; the guidance below it (:mod:`sim_plant._guidance`), the boot schedule
+(:mod:`sim_plant._boot`) and the autopilots' tables (:mod:`sim_plant._personality`) are apart.
 """
 
 from __future__ import annotations

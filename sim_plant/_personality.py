@@ -11,6 +11,9 @@ real autopilot (``../shared/autopilot-reference/``): its boot (:mod:`sim_plant._
 its tracking model (:mod:`sim_plant._tracking`), take-off, landing and disarm timings,
 its words (:class:`Texts`), its default streams, and what AUTOPILOT_VERSION says. The
 tables are data: nothing here has state.
+
+One concept, though over 400 lines: the two personalities' tables (ArduCopter's and PX4's
+modes, parameters, limits and words) are most of it, and they are read side by side.
 """
 
 from __future__ import annotations

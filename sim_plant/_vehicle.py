@@ -6,6 +6,10 @@ NaN setpoints, out-of-range commands) is ignored or NACKed as ArduCopter would, 
 counted in :attr:`Vehicle.counts`.
 
 Threading: owned by the simulator's loop thread.
+
+One concept, the vehicle's MAVLink surface, though over 400 lines: a short handler per
+message and command, all sharing the links, the stream intervals and the counts; the flight
+logic behind them is :mod:`sim_plant._autopilot`'s.
 """
 
 from __future__ import annotations

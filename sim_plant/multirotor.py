@@ -43,6 +43,10 @@ All randomness comes from three ``random.Random`` streams seeded from ``seed``, 
 is a deterministic function of the seed and the sequence of calls.
 
 Threading: a :class:`Multirotor` is not thread-safe; one owner calls it.
+
+One concept, the model, though over 400 lines: its parameters (validated, with units), its
+setpoints and state, and the step that integrates them (lags, bias, wind, limits, ground);
+the fitted presets are :mod:`sim_plant._tracking`'s.
 """
 
 from __future__ import annotations

@@ -17,6 +17,10 @@ Programmatic use::
         sim.wait_for(lambda s: s.ekf_ready, timeout_s=5)
 
 From a shell: ``corral vehicle-sim --instance 0`` or ``python -m sim_plant.vehicle_sim``.
+
+One concept, the simulator process, though over 400 lines: the loop thread, its sockets,
+the :class:`Fleet` of several and the command line that starts them; what one vehicle says
+is :mod:`sim_plant._vehicle`'s.
 """
 
 from __future__ import annotations
