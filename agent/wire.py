@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Final, Literal, get_
 import msgspec
 from msgspec import Meta
 
-from agent._validation import ID_PATTERN, Id, explain, said
+from agent._validation import ID_PATTERN, Id, explain, said, says
 from agent.errors import WireError
 from agent.vehicle import Lifecycle as _Lifecycle
 
@@ -51,10 +51,10 @@ class Dims:
 
 Count = Annotated[int, Meta(ge=0, le=2**63 - 1)]  # seq, tick, stamp_ns, deadline_misses
 Vec3 = Annotated[tuple[float, ...], Meta(min_length=3, max_length=3)]
-XVec = Annotated[tuple[float, ...], Meta(extra={"dim": "x"})]
-UVec = Annotated[tuple[float, ...], Meta(extra={"dim": "u"})]
-EtaVec = Annotated[tuple[float, ...], Meta(extra={"dim": "eta"})]  # v too
-PosVec = Annotated[tuple[float, ...], Meta(extra={"dim": "position"})]
+XVec = Annotated[tuple[float, ...], says(dim="x")]
+UVec = Annotated[tuple[float, ...], says(dim="u")]
+EtaVec = Annotated[tuple[float, ...], says(dim="eta")]  # v too
+PosVec = Annotated[tuple[float, ...], says(dim="position")]
 Text64 = Annotated[str, Meta(max_length=64)]  # and a graph name
 Reason = Literal["initial", "event", "periodic", "heartbeat"]
 ClockPhase = Literal["trigger", "update", "start", "stop"]

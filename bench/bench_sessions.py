@@ -99,7 +99,7 @@ def _pool(last_tick: int) -> tuple[Traffic, Traffic]:
 
     def telemetry(fid: str, tick: int) -> tuple[str, bytes]:
         rec = Telemetry(fid, tick, tick * 10_000_000, vec(), (rng.uniform(-20, 20),), vec(),
-                        "G1", (("L5", 1.0), ("F4", rng.uniform(0, 2))))
+                        "G1", {"L5": 1.0, "F4": rng.uniform(0, 2)})
         return key(SWARM, "telemetry", fid), encode(rec)
 
     pool = []
