@@ -60,6 +60,8 @@ def explain(exc: msgspec.ValidationError, doc: Any, check: Callable[[Any], objec
             node = _step(node, name or int(index))
             keyed = isinstance(node, dict) and isinstance(node.get("id"), str) and not name
             path += f".{name}" if name else f".{node['id']}" if keyed else f"[{index}]"
+            if name == "id" and isinstance(node, str) and path.endswith(f".{node}.id"):
+                path = f"{path.removesuffix(f'.{node}.id')} key {node!r}"  # the table's key
         elif (key := _failing(doc, node, check, at)) is msgspec.UNSET:
             node = msgspec.UNSET
         elif on_key and i == len(steps):  # the key itself fails

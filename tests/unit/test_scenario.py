@@ -104,6 +104,10 @@ MESSAGES = {  # --set on the paper scenario -> the whole message after the file 
     "position=[0, 0]": "position: expected distinct indices in 0..1, found [0, 0]",
     "topology.sequence=[]": "topology.sequence: expected a list of length >= 1, found []",
     'swarm="a b"': "swarm: expected an id (a letter, then letters, digits, _ or -), found 'a b'",
+    "followers.9F.A=[[1, 0], [0, 1]]": "followers key '9F': expected an id (a letter, then "
+                                       "letters, digits, _ or -), found '9F'",
+    'topology.graphs.1G=["L5->F1"]': "topology.graphs key '1G': expected an id (a letter, then "
+                                     "letters, digits, _ or -), found '1G'",
     "observer=3": "observer: expected a table, found 3",
     "followers.F2=3": "followers.F2: expected a table named by an id (a letter, then letters, "
                       "digits, _ or -)",

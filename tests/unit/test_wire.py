@@ -355,6 +355,23 @@ def test_error_names_the_entry(kind: str, rec: Record, field: str, value: Any, p
         decode(kind, raw(obj).replace(b"Infinity", b"1e999"))
 
 
+@pytest.mark.parametrize(("kind", "rec", "field", "value", "message"), [
+    ("beacon", Beacon("F1", 0, 0, 0, (), (), "event"), "seq", -1, "seq: expected >= 0, found -1"),
+    ("beacon", Beacon("F1", 0, 0, 0, (), (), "event"), "agent_id", "1F",
+     "agent_id: expected an id (a letter, then letters, digits, _ or -), found '1F'"),
+    ("telemetry", Telemetry("F1", 0, 0, (0.0,), (0.0,), (0.0,), "g", {}), "weights",
+     {"F2": 1.0, "L1": -0.5}, "weights.L1: expected >= 0, found -0.5"),
+    ("ack", Ack("F1", 1, 2, "hello"), "tick", 0.5, "tick: expected an integer, found 0.5"),
+], ids=["bound", "id", "entry", "type"])
+def test_error_says_what_was_expected_and_found(kind: str, rec: Record, field: str, value: Any,
+                                                message: str) -> None:
+    obj = json.loads(encode(rec))
+    obj[field] = value
+    with pytest.raises(WireError) as err:
+        decode(kind, raw(obj))
+    assert str(err.value) == message
+
+
 @pytest.mark.parametrize(("field", "value"), [
     ("sysid", 256), ("sysid", -1), ("battery_pct", 101), ("battery_pct", -2),
     ("link_quality", 1.5), ("link_quality", -0.1), ("telemetry_age_s", -1.0),
