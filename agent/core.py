@@ -147,7 +147,8 @@ class FollowerCore:
 
     def update(self, k: int, x: Arr, deadline_misses: int = 0) -> tuple[Arr, Telemetry]:
         """Period k, steps 3-5: weights, coupling, ``u`` (held over the period), and the
-        observer advanced to ``t_{k+1}``. Returns ``u`` (m,) and the telemetry record."""
+        observer advanced to ``t_{k+1}``. Returns ``u`` (m,) and the telemetry record
+        (its ``seq``: the newest beacon now, after period k's trigger check)."""
         sc = self.sc
         x = np.asarray(x, dtype=np.float64)
         own_pos = x[None][:, self.pos]
@@ -177,7 +178,8 @@ class FollowerCore:
         u = control_input(self.K1, self.K2, x[None], self.eta)
         tele = Telemetry(self.id, k, self.epoch_ns + stamp_ns(k, sc.dt_s), tuple(x.tolist()),
                          tuple(u[0].tolist()), tuple(self.eta[0].tolist()), gname,
-                         dict(zip(senders, w.tolist(), strict=True)), deadline_misses)
+                         dict(zip(senders, w.tolist(), strict=True)), deadline_misses,
+                         self.seq)
         self.eta = observer_step(self.eta, z, sc.gamma, self.obs, sc.trigger.hold)
         self.z_held = predict(z, self.obs, sc.trigger.hold)
         self.hat = predict(self.hat, self.obs, sc.trigger.hold)

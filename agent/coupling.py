@@ -32,9 +32,10 @@ def variable_weight(d: NDArray[np.float64], c: CouplingSpec) -> NDArray[np.float
     """The variable law at distances ``d`` (any shape); same shape out."""
     d = np.asarray(d, dtype=np.float64)
     lo = c.beta_hat - c.gamma1
-    w = np.clip((d - lo) / c.gamma1, 0.0, 1.0)
+    # np.clip's value, without its per-call overhead (what a period of a few agents pays)
+    w = np.minimum(np.maximum((d - lo) / c.gamma1, 0.0), 1.0)
     near_pole = d > c.zeta - c.gamma2
-    if np.any(near_pole):
+    if near_pole.any():
         num = 2.0 * c.gamma2 * c.zeta - c.gamma2**2
         den = c.zeta**2 - d[near_pole] ** 2
         grow = np.where(den > 0, num / np.where(den > 0, den, 1.0), np.inf)

@@ -128,32 +128,41 @@ class Engine:
         last_graph = None
         swarm = sc.swarm
         fids, lids = sc.follower_ids, sc.leader_ids
+        pos = self.pos
+
+        def decide(k: int, x: Arr, eta: Arr) -> tuple[NDArray[np.bool_], NDArray[np.int8]]:
+            """Step 2 of period k: whose trigger fires; their hats, positions and numbers
+            are updated in place (the arrays are the run's)."""
+            err = np.linalg.norm(H - eta, axis=1)
+            reasons = trig.decide(k, err, np.linalg.norm(Zh, axis=1), k - tb, tr, silence)
+            fire = reasons != trig.NONE
+            if fire.any():
+                H[fire] = eta[fire]
+                P[fire] = x[fire][:, pos]
+                tb[fire] = k
+                seq[fire] += 1
+                broadcasts[fire] += 1
+            return fire, reasons
+
+        fire, reasons = decide(0, x, eta) if K > 0 else (np.zeros(p, dtype=bool), None)
         for k in range(K):
             ts = stamp_ns(k, sc.dt_s)
             # 1. leaders
             if sink is not None:
                 for j in range(q):
                     rec = LeaderState(lids[j], k + 1, k, ts, tuple(v[j].tolist()),
-                                      tuple(v[j, self.pos].tolist()))
+                                      tuple(v[j, pos].tolist()))
                     sink(key(swarm, "leader", lids[j]), "leader", ts, encode(rec))
-            # 2. triggers and beacons
-            err = np.linalg.norm(H - eta, axis=1)
-            reasons = trig.decide(k, err, np.linalg.norm(Zh, axis=1), k - tb, tr, silence)
-            fire = reasons != trig.NONE
-            if fire.any():
-                H[fire] = eta[fire]
-                P[fire] = x[fire][:, self.pos]
-                tb[fire] = k
-                seq[fire] += 1
-                broadcasts[fire] += 1
-                if sink is not None:
-                    for i in np.flatnonzero(fire):
-                        rec_b = Beacon(fids[i], int(seq[i]), k, ts, tuple(eta[i].tolist()),
-                                       tuple(P[i].tolist()), trig.REASONS[int(reasons[i])])
-                        sink(key(swarm, "beacon", fids[i]), "beacon", ts, encode(rec_b))
+            # 2. beacons (the trigger of period k was checked at the end of period k - 1,
+            # on the state at t_k, as a distributed follower does before its telemetry)
+            if sink is not None and reasons is not None:
+                for i in np.flatnonzero(fire):
+                    rec_b = Beacon(fids[i], int(seq[i]), k, ts, tuple(H[i].tolist()),
+                                   tuple(P[i].tolist()), trig.REASONS[int(reasons[i])])
+                    sink(key(swarm, "beacon", fids[i]), "beacon", ts, encode(rec_b))
             # 3. graph, weights, coupling term
-            own_pos = x[:, self.pos]
-            send_pos = np.concatenate([P, v[:, self.pos]])
+            own_pos = x[:, pos]
+            send_pos = np.concatenate([P, v[:, pos]])
             if range_mode:
                 es = cand
                 d = distances(own_pos[es.dst], send_pos[es.src])
@@ -179,19 +188,25 @@ class Engine:
             Z = coupling_term(hats[src], H[dst], w, dst, p)
             # 4. control and exact advance
             u = control_input(self.K1, self.K2, x, eta)
-            if sink is not None and k % sc.record_every == 0:
-                self._telemetry(sink, k, ts, x, u, eta, gname, src, dst, w)
+            record = sink is not None and k % sc.record_every == 0
+            x_k, eta_k = x, eta
             x = step_batch(self.Ad, self.Bd, x, u)
             eta = observer_step(eta, Z, sc.gamma, obs, hold)
             Zh = predict(Z, obs, hold)
             H = predict(H, obs, hold)
             v = v @ obs.Phi.T
+            if k + 1 < K:  # the next period's trigger, before this period's telemetry
+                fire, reasons = decide(k + 1, x, eta)
+            if record:
+                assert sink is not None
+                self._telemetry(sink, k, ts, x_k, u, eta_k, gname, src, dst, w, seq)
             if progress is not None:
                 progress(k)
         return EngineResult(K, x, eta, v, broadcasts, graphs_used)
 
     def _telemetry(self, sink: Sink, k: int, ts: int, x: Arr, u: Arr, eta: Arr, gname: str,
-                   src: NDArray[np.int64], dst: NDArray[np.int64], w: Arr) -> None:
+                   src: NDArray[np.int64], dst: NDArray[np.int64], w: Arr,
+                   seq: NDArray[np.int64]) -> None:
         per: list[dict[str, float]] = [{} for _ in range(self.p)]
         for s, r, wi in zip(src.tolist(), dst.tolist(), w.tolist(), strict=True):
             per[r][self.ids[s]] = wi
@@ -199,7 +214,7 @@ class Engine:
         for i in range(self.p):
             rec = Telemetry(fids[i], k, ts, tuple(x[i].tolist()),
                             tuple(u[i, : self.m[i]].tolist()), tuple(eta[i].tolist()),
-                            gname, per[i])
+                            gname, per[i], 0, int(seq[i]))
             sink(key(swarm, "telemetry", fids[i]), "telemetry", ts, encode(rec))
 
     def _check_range_start(self, es: _EdgeSet, on: NDArray[np.bool_]) -> None:

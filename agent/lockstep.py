@@ -1,187 +1,317 @@
-"""The lockstep protocol: the clock, the leaders and the followers, period by period.
+"""The lockstep protocol: a conservative, clock-free lockstep (docs/design.md, "Lockstep").
 
-Lockstep protocol (docs/design.md, "Lockstep"), one clock and N agents::
+Every agent publishes one record per period, and runs period k as soon as it holds
+period k's word of every agent it may hear, as in conservative parallel discrete-event
+simulation (a lookahead of one period):
 
-    agent  -> ack/<id>  hello                      subscribed, alive token declared
-    clock  -> clock     trigger(0)                 once every expected agent said hello
-    agent  -> beacon/leader, then ack trigger(k, seq)
-    clock  -> clock     update(k, seqs)            once every live agent acked trigger(k)
-    agent  waits for exactly the beacons numbered seqs, advances period k, publishes
-           telemetry, checks the trigger of period k+1 and acks it (or acks done)
-    clock  -> clock     stop                       once every live agent is done
+* a leader publishes its state ``v(t_k)`` (``LeaderState``, tick k);
+* a follower checks the trigger of period k + 1 right after it advanced period k -- the
+  trigger depends on its own state only -- and publishes its beacon of period k + 1 if it
+  fired, and period k's ``Telemetry`` whose ``seq`` is the number of its newest beacon
+  after that check: the beacon its receivers use in period k + 1. A period's initial
+  broadcast (period 0, or a joiner's first) always fires and is number 1.
 
-What an agent uses in period k is fixed by ``seqs`` -- numbers its senders chose
-deterministically -- not by the order in which messages arrive, so a lockstep run is
-deterministic and equals ``corral sim``. The hellos (both clocks) are
-:mod:`agent.runtime`'s; this module runs the protocol from ``trigger(0)`` on.
+So follower i runs period k once it holds, of each possible sender j, the telemetry of
+period k - 1 and the beacon it names (period 0: beacon 1), and of each leader the state
+of period k. What it uses is named by numbers the senders chose deterministically, not by
+the order in which records arrive, so a lockstep run equals ``corral sim``. No agent runs
+more than :data:`~agent.host.LOOKAHEAD` periods ahead of a follower that hears it (it
+waits for that follower's telemetry of period k - LOOKAHEAD), so inboxes stay bounded.
 
-Each function here is one party's loop, run by its process's one owning loop (the thread
-that called :func:`agent.runtime.run_follower`, ``run_leader`` or ``run_clock``) on an
-:class:`~agent.inbox.Inbox` the bus callbacks fill; each blocks until the run ends, and
-raises :class:`~agent.inbox.RuntimeFault` when a message it waits for never comes.
+The clock only starts and stops the run: ``start`` once every agent and the recorder
+said hello; ``stop`` once every agent in the run said done. An agent that leaves (its
+liveliness token goes) is no longer waited for and its edges are skipped; a restarted
+one joins at a period it announces (a ``join`` ack) and is waited for from there.
+
+:func:`host_lockstep` is a host's loop (:class:`~agent.host.Host`: one agent or many),
+:func:`clock_lockstep` the clock's; each blocks until the run ends, and raises
+:class:`~agent.inbox.RuntimeFault` when what it waits for never comes.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from dataclasses import dataclass
 
-from agent.core import FollowerCore, LeaderCore
-from agent.inbox import WAIT_S, Inbox, RuntimeFault
-from agent.plant import Plant, check_input
+from agent.batch import FollowerBatch, HostPlants
+from agent.core import LeaderCore
+from agent.host import LOOKAHEAD, Host
+from agent.inbox import WAIT_S, Inbox, Needs, RuntimeFault
+from agent.plant import Plant
 from agent.scenario import Scenario
-from agent.synthesis import Gains
 from agent.topology import stamp_ns
-from agent.wire import Ack, ClockTick, encode, key
+from agent.wire import Beacon, ClockTick, LeaderState
 
-if TYPE_CHECKING:
-    from agent.runtime import Publish, RunStats
-
-__all__ = ["JOIN_WAIT_S", "clock_lockstep", "follower_lockstep", "leader_lockstep"]
+__all__ = ["clock_lockstep", "host_lockstep"]
 
 _log = logging.getLogger("corral.runtime")
 
-#: how long a (re)joining follower waits for beacons that may predate its subscription
-JOIN_WAIT_S = 0.2
+
+@dataclass
+class _Member:
+    """A remote agent in the run, as a host sees it: from which period (-1: from before
+    this host joined), and whether the host heard all it said from then (it did unless
+    it joined after that agent: what was said before it subscribed never comes)."""
+
+    since: int
+    complete: bool
 
 
-def follower_lockstep(sc: Scenario, fid: str, gains: Gains, plant: Plant, inbox: Inbox,
-                      publish: Publish, stats: RunStats) -> None:
-    """Follower ``fid``'s side, from its hello until the clock says stop. Blocks."""
-    swarm = sc.swarm
-    core: FollowerCore | None = None
-    senders = FollowerCore(sc, gains, fid).senders
-    leaders = set(sc.leader_ids)
+class _Lockstep:
+    """One host's lockstep run from period ``start``."""
 
-    def trigger(k: int) -> None:
-        assert core is not None
-        b = core.trigger(k, plant.state())
-        if b is not None:
-            stats.broadcasts += 1
-            publish(key(swarm, "beacon", fid), encode(b))
-        publish(key(swarm, "ack", fid), encode(Ack(fid, k, core.seq, "trigger")))
+    def __init__(self, host: Host, plants: dict[str, Plant], start: int) -> None:
+        self.host, self.sc, self.inbox = host, host.sc, host.inbox
+        self.start = start
+        sc = self.sc
+        self.batch = host.batch = (FollowerBatch(sc, host.gains, host.followers, start_tick=start)
+                                   if host.followers else None)
+        self.plants = host.plants = (HostPlants(host.followers, plants, sc.n)
+                                     if host.followers else None)
+        host.leaders = {ld: LeaderCore(sc, ld, start_tick=start) for ld in host.leader_ids}
+        complete = start == 0
+        with self.inbox.cond:
+            alive = set(self.inbox.alive)
+        self.members = {a: _Member(0 if complete else -1, complete)
+                        for a in host.remote_senders | host.remote_receivers
+                        if complete or a in alive}
+        self.leader_ids = set(sc.leader_ids)
+        self._deps()
 
-    while True:
-        msg = inbox.next_clock()
-        if msg.phase == "stop":
-            return
-        if msg.phase == "trigger":
-            core = FollowerCore(sc, gains, fid)
-            trigger(msg.tick)
-            continue
-        if msg.phase != "update":
-            continue
-        if core is None:  # joining a run in progress: start with the next period
-            if msg.tick + 1 < sc.ticks:
-                _log.warning("%s: joining at period %d", fid, msg.tick + 1)
-                core = FollowerCore(sc, gains, fid, start_tick=msg.tick + 1)
-                trigger(msg.tick + 1)
-            continue
-        k, seqs = msg.tick, dict(msg.seqs)
-        for gone in senders - seqs.keys():
-            core.forget(gone)
-        need = [(s, q) for s, q in seqs.items() if s in senders and s not in leaders
-                and q > 0 and core.heard_seq(s) != q]
-        lead = [s for s in seqs if s in leaders and s in senders]
-        if core.start_tick > 0:
-            # (re)joined mid-run: beacons sent before we subscribed will never come; a
-            # sender not heard yet is skipped until its next event or heartbeat
-            if k == core.start_tick:
-                def arrived(first: tuple[tuple[str, int], ...] = tuple(need)) -> bool:
-                    return all(q in inbox.beacons.get(s, {}) for s, q in first)
+    def _deps(self) -> None:
+        """Whom the active hosted agents hear, and who hears them, elsewhere."""
+        h = self.host
+        active = set(h.active)
+        self.senders = sorted({s for f in h.followers if f in active for s in h.senders[f]}
+                              - active)
+        self.receivers = sorted({r for a in active for r in h.receivers[a]} - active)
 
-                inbox.wait(arrived, JOIN_WAIT_S)
-            with inbox.cond:
-                need = [(s, q) for s, q in need
-                        if q in inbox.beacons.get(s, {}) or core.heard_seq(s) > 0]
+    # -- who is in the run ----------------------------------------------------------
 
-        def ready(k: int = k, need: list[tuple[str, int]] = need, lead: list[str] = lead) -> bool:
-            return (all(q in inbox.beacons.get(s, {}) for s, q in need)
-                    and all(k in inbox.leaders.get(s, {}) for s in lead))
+    def _membership(self) -> None:
+        """Apply liveliness changes and joins; ``cond`` held."""
+        inbox, h = self.inbox, self.host
+        changed = False
+        while inbox.left:
+            a = inbox.left.popleft()
+            if a in h.ids and a not in h.out:
+                continue  # our own token, as we took an agent out (already forgotten)
+            self.members.pop(a, None)
+            if self.batch is not None:
+                self.batch.forget(a)
+            changed = True
+        while inbox.joined:
+            a, since = inbox.joined.popleft()
+            if a in h.ids and a not in h.out:
+                continue
+            self.members[a] = _Member(since, True)
+            if self.batch is not None:
+                self.batch.forget(a)  # a new process: its numbers start again
+            changed = True
+        if changed:
+            self._deps()
 
-        if not inbox.wait(ready, WAIT_S):
-            raise RuntimeFault(f"{fid}: period {k}: beacons {need} did not arrive in {WAIT_S:g} s")
+    def _done(self, a: str) -> bool:
+        ack = self.inbox.acks.get(a)
+        return ack is not None and ack.phase == "done"
+
+    # -- what period k needs ----------------------------------------------------------
+
+    def _plan(self, k: int) -> tuple[Needs, list[Beacon], list[LeaderState]]:
+        """What is still missing for period k, and what to hear once nothing is; ``cond``
+        held."""
+        inbox, batch, needs = self.inbox, self.batch, Needs()
+        hear: list[Beacon] = []
+        states: list[LeaderState] = []
+        floor = k - LOOKAHEAD
+        if floor >= 0:
+            for r in self.receivers:
+                m = self.members.get(r)
+                if (m is not None and (m.since <= floor) and inbox.progress.get(r, -1) < floor
+                        and not self._done(r)):
+                    needs.progress[r] = floor
+        if batch is None:
+            return needs, hear, states
+        for j in self.senders:
+            m = self.members.get(j)
+            if m is None or k < m.since:
+                continue
+            if j in self.leader_ids:
+                per_l = inbox.leaders.get(j, {})
+                ls = per_l.get(k)
+                first = inbox.first_leader.get(j)
+                if ls is not None:
+                    states.append(ls)
+                elif self._done(j):
+                    pass
+                elif m.complete or (first is not None and k >= first):
+                    needs.leaders.add((j, k))
+                elif first is None:
+                    needs.heard_from.add(j)
+                # else it said period k before this host subscribed: skipped until it is heard
+                continue
+            per = inbox.beacons.get(j, {})
+            heard = batch.heard_seq(j)
+            if m.complete and k == m.since:
+                b = per.get(1)
+                if b is not None:
+                    if heard != 1:
+                        hear.append(b)
+                elif not self._done(j):
+                    needs.beacons.add((j, 1))
+                continue
+            first_t = inbox.first_tele.get(j)
+            if not m.complete and first_t is None:
+                if not self._done(j):
+                    needs.heard_from.add(j)
+                continue
+            if m.complete or k - 1 >= first_t[0]:  # type: ignore[index]
+                q = inbox.named.get(j, {}).get(k - 1)
+                if q is None:
+                    if not self._done(j):
+                        needs.telemetry.add((j, k - 1))
+                    continue
+                if q == heard or q == 0:
+                    continue
+                b = per.get(q)
+                if b is not None:
+                    hear.append(b)
+                elif m.complete or q > first_t[1]:  # type: ignore[index]
+                    needs.beacons.add((j, q))  # sent after we subscribed: it comes
+                continue  # else sent before we subscribed: skipped until the next one
+            # joined after its telemetry of period k - 1: its newest beacon up to k
+            newer = [b for b in per.values() if b.tick <= k and b.seq > heard]
+            if newer:
+                hear.append(max(newer, key=lambda b: b.seq))
+        return needs, hear, states
+
+    def _wait(self, k: int) -> tuple[list[Beacon], list[LeaderState]] | None:
+        """Wait until period k has all it needs; what to hear, or None if the clock said
+        stop. Raises RuntimeFault if nothing comes for WAIT_S."""
+        inbox = self.inbox
+        deadline: float | None = None
         with inbox.cond:
-            beacons = [inbox.beacons[s][q] for s, q in need]
-            states = [inbox.leaders[s][k] for s in lead]
-        for b in beacons:
-            core.hear(b)
-        for ls in states:
-            core.hear_leader(ls)
-        x = plant.state()
-        u, tele = core.update(k, x)
-        check_input(fid, u)
-        plant.apply(u)
-        publish(key(swarm, "telemetry", fid), encode(tele))
-        stats.ticks += 1
-        if k + 1 < sc.ticks:
-            trigger(k + 1)
-        else:
-            publish(key(swarm, "ack", fid), encode(Ack(fid, k, core.seq, "done")))
+            while True:
+                if any(m.phase == "stop" for m in inbox.clock):
+                    return None
+                self._membership()
+                needs, hear, states = self._plan(k)
+                if not needs:
+                    self._prune(k, hear)
+                    return hear, states
+                now = time.monotonic()
+                if deadline is None:
+                    deadline = now + WAIT_S
+                elif now > deadline:
+                    raise RuntimeFault(f"{', '.join(self.host.active)}: period {k}: "
+                                       f"waited {WAIT_S:g} s for {needs.describe()}")
+                inbox.wait_needs(needs, deadline - now)
+
+    def _prune(self, k: int, hear: list[Beacon]) -> None:
+        """Forget what period k used and anything older; ``cond`` held."""
+        inbox, batch = self.inbox, self.batch
+        using = {b.agent_id: b.seq for b in hear}
+        for j in self.senders:
+            if j in self.leader_ids:
+                inbox.prune(j, ticks_below=k + 1)
+            elif batch is not None:
+                inbox.prune(j, beacons_below=using.get(j, batch.heard_seq(j)), ticks_below=k - 1)
+        for r in self.receivers:
+            inbox.prune(r, ticks_below=k - 1)
+
+    # -- the run ----------------------------------------------------------------------
+
+    def _failed(self, failed: dict[str, Exception]) -> None:
+        for a, exc in failed.items():
+            self.host.leave(a, exc)
+        if failed:
+            self._deps()
+
+    def run(self) -> None:
+        h, sc, batch, plants = self.host, self.sc, self.batch, self.plants
+        K = sc.ticks
+        t0 = time.perf_counter()
+        x = None
+        pending: list[Beacon] = []
+        if batch is not None and plants is not None:
+            x, failed = plants.state()
+            self._failed(failed)
+            if self.start < K:
+                pending = batch.trigger(self.start, x)
+        for b in pending:
+            h.stats[b.agent_id].broadcasts += 1
+            h.publish(b.agent_id, b)
+        for k in range(self.start, K):
+            got = self._wait(k)
+            if got is None:
+                return
+            hear, states = got
+            if h.speed:
+                delay = t0 + (k - self.start) * sc.dt_s / h.speed - time.perf_counter()
+                if delay > 0:
+                    time.sleep(delay)
+            for lid, core in list(h.leaders.items()):
+                st = core.state(k)
+                if h.publish(lid, st) and batch is not None:
+                    batch.hear_leader(st)
+            if batch is None or plants is None or x is None:
+                for lid, core in h.leaders.items():
+                    core.advance()
+                    h.stats[lid].ticks += 1
+                continue
+            for ls in states:
+                batch.hear_leader(ls)
+            for b in hear:
+                batch.hear(b, k)
+            u = batch.update(k, x)
+            self._failed(plants.apply(u, batch.m))
+            # a follower whose next state cannot be read still says how its period went
+            x, failing = plants.state()
+            pending = batch.trigger(k + 1, x, skip=failing) if k + 1 < K else []
+            for tele in batch.telemetry():
+                if h.publish(tele.agent_id, tele):
+                    h.stats[tele.agent_id].ticks += 1
+            self._failed(failing)
+            for b in pending:
+                if b.agent_id not in h.out and h.publish(b.agent_id, b):
+                    h.stats[b.agent_id].broadcasts += 1
+            for lid, core in h.leaders.items():
+                core.advance()
+                h.stats[lid].ticks += 1
+        h.say("done")
+        _wait_stop(self.inbox)
 
 
-def leader_lockstep(sc: Scenario, lid: str, inbox: Inbox, publish: Publish,
-                    stats: RunStats) -> None:
-    """Leader ``lid``'s side (the exosystem), from its hello until the clock says stop.
-    Blocks."""
-    swarm = sc.swarm
-    core = LeaderCore(sc, lid)
-    started = False
+def _wait_stop(inbox: Inbox) -> None:
+    """Until the clock's stop: everyone's last records have then been used, and this
+    process's tokens may go."""
+    with contextlib.suppress(RuntimeFault):
+        while inbox.next_clock(timeout_s=WAIT_S).phase != "stop":
+            pass
 
-    def announce(k: int) -> None:
-        publish(key(swarm, "leader", lid), encode(core.state(k)))
-        publish(key(swarm, "ack", lid), encode(Ack(lid, k, k + 1, "trigger")))
 
-    while True:
-        msg = inbox.next_clock()
-        if msg.phase == "stop":
-            break
-        if msg.phase == "trigger":
-            started = True
-            announce(msg.tick)
-        elif msg.phase == "update" and not started:  # restarted mid-run
-            started = True
-            if msg.tick + 1 < sc.ticks:
-                core = LeaderCore(sc, lid, start_tick=msg.tick + 1)
-                announce(msg.tick + 1)
-        elif msg.phase == "update":
-            core.advance()
-            stats.ticks += 1
-            if msg.tick + 1 < sc.ticks:
-                announce(msg.tick + 1)
-            else:
-                publish(key(swarm, "ack", lid), encode(Ack(lid, msg.tick, msg.tick + 1, "done")))
+def host_lockstep(host: Host, plants: dict[str, Plant], start: int) -> None:
+    """Run ``host``'s agents (subscribed, joined) from period ``start`` until the run
+    ends (the clock's stop). ``plants``: the hosted followers' plants, entered. Blocks."""
+    _Lockstep(host, plants, start).run()
 
 
 def clock_lockstep(sc: Scenario, inbox: Inbox, send: Callable[[ClockTick], None],
-                   live: Callable[[], set[str]], speed: float | None) -> float:
-    """The clock's side, once every agent said hello: release the periods (no faster than
-    ``speed`` times real time, if given), then stop; the seconds from the first release
-    to the stop. ``live()`` is the agents still alive. Blocks."""
+                   live: Callable[[], set[str]]) -> float:
+    """The clock's side, once every agent said hello: ``start``; then, once every live
+    agent in the run said done, ``stop``; the seconds from the start to the stop. An agent
+    back after leaving is in the run once it said join. ``live()`` is the agents still
+    alive. Blocks."""
     t0 = time.perf_counter()
-    send(ClockTick(0, 0, "trigger"))
-    for k in range(sc.ticks):
-        def members(k: int = k) -> set[str]:
-            """Whom period k waits for: every live agent; once running, not those whose
-            last word is hello (restarted; they join at the next update)."""
-            return {a for a in live() if k == 0 or inbox.acks[a].phase != "hello"}
+    send(ClockTick(0, 0, "start"))
 
-        def acked(k: int = k) -> bool:
-            return all(inbox.acks[a].phase != "hello" and inbox.acks[a].tick >= k
-                       for a in members())
+    def over() -> bool:
+        return all(inbox.acks[a].phase == "done" or a in inbox.rejoined for a in live())
 
-        if not inbox.wait(acked, WAIT_S):
-            late = sorted(a for a in members() if inbox.acks[a].tick < k)
-            raise RuntimeFault(f"clock: period {k}: no ack from {', '.join(late)}")
-        if speed:
-            delay = t0 + k * sc.dt_s / speed - time.perf_counter()
-            if delay > 0:
-                time.sleep(delay)
-        with inbox.cond:
-            seqs = dict(sorted((a, inbox.acks[a].seq) for a in members()))
-        send(ClockTick(k, stamp_ns(k, sc.dt_s), "update", seqs))
-    inbox.wait(lambda: all(inbox.acks[a].phase in ("done", "hello") for a in live()), WAIT_S)
+    while not inbox.wait(over, WAIT_S):
+        pass
     send(ClockTick(sc.ticks, stamp_ns(sc.ticks, sc.dt_s), "stop"))
     return time.perf_counter() - t0

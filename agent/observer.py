@@ -31,6 +31,7 @@ __all__ = [
     "discretise_observer",
     "observer_step",
     "predict",
+    "times_t",
 ]
 
 Arr = NDArray[np.float64]
@@ -56,21 +57,35 @@ def discretise_observer(S: Arr, dt_s: float) -> ObserverDiscretisation:
     return ObserverDiscretisation(dt_s, Phi, Gamma0)
 
 
-def observer_step(eta: Arr, z: Arr, gamma: float, d: ObserverDiscretisation, hold: str) -> Arr:
-    """eta at the end of the period; ``eta``, ``z`` of shape (..., n)."""
-    if hold == "zoh":
-        out: Arr = eta @ d.Phi.T + gamma * (z @ d.Gamma0.T)
-    else:
-        out = (eta + (gamma * d.dt_s) * z) @ d.Phi.T
+def times_t(a: Arr, M: Arr, by_row: bool = False) -> Arr:
+    """``a @ M.T`` for rows ``a`` (p, n). ``by_row``: each row computed exactly as a batch
+    of one computes it (numpy's stacked product; a plain product of several rows may
+    round differently in the last bit), so that a host's vectorised followers
+    (:mod:`agent.batch`) and one follower alone (:mod:`agent.core`) get the same bits."""
+    if by_row and a.ndim == 2 and a.shape[0] > 1:
+        rows: Arr = np.matmul(a[:, None, :], M.T)[:, 0, :]
+        return rows
+    out: Arr = a @ M.T
     return out
 
 
-def predict(hat: Arr, d: ObserverDiscretisation, hold: str) -> Arr:
-    """A held value one period later under the hold model; shape (..., n)."""
+def observer_step(eta: Arr, z: Arr, gamma: float, d: ObserverDiscretisation, hold: str,
+                  by_row: bool = False) -> Arr:
+    """eta at the end of the period; ``eta``, ``z`` of shape (..., n). ``by_row``: see
+    :func:`times_t`."""
+    if hold == "zoh":
+        out: Arr = times_t(eta, d.Phi, by_row) + gamma * times_t(z, d.Gamma0, by_row)
+    else:
+        out = times_t(eta + (gamma * d.dt_s) * z, d.Phi, by_row)
+    return out
+
+
+def predict(hat: Arr, d: ObserverDiscretisation, hold: str, by_row: bool = False) -> Arr:
+    """A held value one period later under the hold model; shape (..., n). ``by_row``:
+    see :func:`times_t`."""
     if hold == "zoh":
         return hat
-    out: Arr = hat @ d.Phi.T
-    return out
+    return times_t(hat, d.Phi, by_row)
 
 
 def coupling_term(hats_src: Arr, hats_dst: Arr, w: Arr, dst: NDArray[np.int64], p: int) -> Arr:

@@ -180,6 +180,12 @@ class LinearBackend:
     def __init__(self, spec: FollowerSpec, dt_s: float) -> None:
         self._plant = LinearPlant(spec.A, spec.B, dt_s, spec.x0)
 
+    @property
+    def model(self) -> LinearPlant:
+        """The discretised plant (``Ad``, ``Bd``, the state ``x``): a host steps the
+        linear plants of its followers together from these (agent.batch.HostPlants)."""
+        return self._plant
+
     def state(self) -> Arr:
         x = self._plant.x
         if not np.all(np.isfinite(x)):

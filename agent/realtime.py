@@ -21,7 +21,9 @@ import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
+from agent.batch import FollowerBatch, HostPlants
 from agent.core import FollowerCore, LeaderCore
+from agent.host import Host, RunStats
 from agent.inbox import Inbox, Poll, RuntimeFault
 from agent.plant import Plant, VehiclePlant, check_input
 from agent.scenario import Scenario
@@ -30,10 +32,10 @@ from agent.vehicle import wall_limit_s
 from agent.wire import Ack, ClockTick, Record, VehicleEvent, encode, key
 
 if TYPE_CHECKING:
-    from agent.runtime import Publish, RunStats
+    from agent.runtime import Publish
 
 __all__ = ["DONE_WAIT_S", "VehiclePeriods", "clock_realtime", "follower_realtime",
-           "leader_realtime", "operator_commands", "sleep_until", "wait_start"]
+           "host_realtime", "operator_commands", "sleep_until", "wait_start"]
 
 #: how long the realtime clock waits, beyond the run, for every agent's done (a vehicle
 #: follower lands before it says done)
@@ -210,26 +212,76 @@ def follower_realtime(sc: Scenario, fid: str, gains: Gains, plant: Plant,
     _wait_stop(inbox)
 
 
-def leader_realtime(sc: Scenario, lid: str, inbox: Inbox, publish: Publish, stats: RunStats,
-                    speed: float) -> None:
-    """Leader ``lid``'s states, one a period from the clock's start, then done, until the
-    stop. Blocks."""
-    swarm = sc.swarm
+def host_realtime(host: Host, plants: dict[str, Plant]) -> None:
+    """A host's agents' periods from the clock's start, all from this one loop, then done,
+    until the stop: at each period's due time the hosted leaders publish their states,
+    the followers hear the newest records that have arrived (older ones propagated to the
+    period by the hold model), check their triggers and advance together (the batch).
+    Each agent's deadline misses are its own (its telemetry's, or a leader's period's,
+    work ended more than a period after it was due). ``plants``: the hosted followers'
+    plants, entered; no vehicle (:func:`follower_realtime` flies one). Blocks."""
+    sc, inbox = host.sc, host.inbox
     start = wait_start(inbox)
     if start.phase == "stop":
         return
-    core = LeaderCore(sc, lid, epoch_ns=start.stamp_ns)
-    period_ns = round(sc.dt_s * 1e9 / speed)
+    epoch, period_ns = start.stamp_ns, round(sc.dt_s * 1e9 / (host.speed or 1.0))
+    batch = host.batch = (FollowerBatch(sc, host.gains, host.followers, epoch_ns=epoch)
+                          if host.followers else None)
+    hp = host.plants = HostPlants(host.followers, plants, sc.n) if host.followers else None
+    host.leaders = {ld: LeaderCore(sc, ld, epoch_ns=epoch) for ld in host.leader_ids}
+    stats, misses = host.stats, [0] * len(host.followers)
     for k in range(sc.ticks):
-        due = start.stamp_ns + k * period_ns
+        due = epoch + k * period_ns
         sleep_until(due)
-        publish(key(swarm, "leader", lid), encode(core.state(k)))
-        core.advance()
-        stats.ticks += 1
-        if time.time_ns() > due + period_ns:
-            stats.deadline_misses += 1
-    publish(key(swarm, "ack", lid), encode(Ack(lid, stats.ticks, stats.ticks, "done", 0,
-                                               stats.deadline_misses)))
+        if inbox.clock and any(m.phase == "stop" for m in inbox.clock):
+            break
+        for lid, core in list(host.leaders.items()):
+            st = core.state(k)
+            if host.publish(lid, st) and batch is not None:
+                batch.hear_leader(st)
+        if batch is None or hp is None:
+            for lid, core in host.leaders.items():
+                core.advance()
+                stats[lid].ticks += 1
+                if time.time_ns() > due + period_ns:
+                    stats[lid].deadline_misses += 1
+            continue
+        with inbox.cond:
+            for gone in list(inbox.left):
+                if gone not in host.ids or gone in host.out:
+                    batch.forget(gone)
+            inbox.left.clear()
+            fresh = [max(per.values(), key=lambda b: b.seq) for per in inbox.beacons.values()
+                     if per]
+            states = [per_l[max(per_l)] for per_l in inbox.leaders.values() if per_l]
+        for b in fresh:
+            if b.seq != batch.heard_seq(b.agent_id) and b.tick <= k:
+                batch.hear(b, k)
+        for ls in states:
+            if ls.tick <= k and ls.tick != batch.leader_tick(ls.agent_id):
+                batch.hear_leader(ls)
+        x, failed = hp.state()
+        for a, exc in failed.items():
+            host.leave(a, exc)
+        for b in batch.trigger(k, x):
+            if host.publish(b.agent_id, b):
+                stats[b.agent_id].broadcasts += 1
+        u = batch.update(k, x)
+        for a, exc in hp.apply(u, batch.m).items():
+            host.leave(a, exc)
+        for tele in batch.telemetry(misses):
+            if host.publish(tele.agent_id, tele):
+                i = batch.row[tele.agent_id]
+                stats[tele.agent_id].ticks += 1
+                if time.time_ns() > due + period_ns:
+                    misses[i] += 1  # this follower's period ended after its deadline
+                stats[tele.agent_id].deadline_misses = misses[i]
+        for lid, core in host.leaders.items():
+            core.advance()
+            stats[lid].ticks += 1
+            if time.time_ns() > due + period_ns:
+                stats[lid].deadline_misses += 1
+    host.say("done")
     _wait_stop(inbox)
 
 

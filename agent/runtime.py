@@ -1,48 +1,71 @@
 """Agents and the clock as processes on a bus: what ``corral agent`` and ``corral clock`` run.
 
-:func:`run_follower`, :func:`run_leader` and :func:`run_clock` each own their process's
-run: called on one thread, they block until the run ends, and that thread is the one
-loop that owns the agent's state (its core, its plant). Bus callbacks only hand records
-to an :class:`~agent.inbox.Inbox`. Each starts the same way -- an agent subscribes,
-declares its liveliness and says hello until the clock speaks; the clock waits for every
-hello -- and then runs a clock's protocol: :mod:`agent.lockstep` (period by period,
-deterministic, equals ``corral sim``) or :mod:`agent.realtime` (on the wall clock, and
-what a vehicle needs).
+:func:`run_host` runs one process's agents -- one, as on a companion computer, or many
+(an agent host, :mod:`agent.host`) -- and :func:`run_clock` the clock. Each is called on
+one thread and blocks until the run ends; that thread is the one loop that owns the
+agents' state (their cores, their plants). Bus callbacks only hand records to an
+:class:`~agent.inbox.Inbox`. Each starts the same way -- a host subscribes, declares its
+agents' liveliness and says their hellos until the clock speaks; the clock waits for
+every hello -- and then runs a clock's protocol: :mod:`agent.lockstep` (deterministic,
+equals ``corral sim``) or :mod:`agent.realtime` (on the wall clock, and what a vehicle
+needs). A follower flying a vehicle runs alone (:func:`run_follower`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping, Sequence
 
 from agent.bus import Bus
 from agent.core import FollowerCore
-from agent.errors import PlantError
+from agent.errors import CorralError, PlantError
+from agent.host import Host, RunStats
 from agent.inbox import Inbox, Poll, RuntimeFault
-from agent.lockstep import clock_lockstep, follower_lockstep, leader_lockstep
+from agent.lockstep import clock_lockstep, host_lockstep
 from agent.plant import PlantPort, open_plant, vehicle_of
-from agent.realtime import clock_realtime, follower_realtime, leader_realtime, operator_commands
+from agent.realtime import clock_realtime, follower_realtime, host_realtime, operator_commands
 from agent.scenario import Scenario
 from agent.synthesis import synthesise_follower
 from agent.topology import graph_switches, stamp_ns
 from agent.wire import Ack, ClockTick, Dims, Record, TopologyEvent, encode, key
 
-__all__ = ["Publish", "RunStats", "run_clock", "run_follower", "run_leader"]
+__all__ = ["Publish", "RunStats", "run_clock", "run_follower", "run_host", "run_leader"]
 
 #: how a loop publishes: ``publish(key, payload)`` (the bus's, thread-safe)
 Publish = Callable[[str, bytes], None]
 
 
-@dataclass
-class RunStats:
-    """What an agent's run counts (its loop's; read once the run is over)."""
-
-    ticks: int = 0
-    broadcasts: int = 0
-    deadline_misses: int = 0
-    rejected: int = 0
+def run_host(sc: Scenario, ids: Sequence[str], bus: Bus, plants: Mapping[str, str] | None = None,
+             clock: str = "lockstep", speed: float | None = None) -> dict[str, RunStats]:
+    """Run agents ``ids`` of ``sc`` in this process until the clock says stop; each
+    agent's counts. Blocks; owns their plants. ``plants``: a URI per follower (default:
+    the scenario's). A follower flying a vehicle must be the only one (it runs
+    :func:`run_follower`); raises :class:`~agent.errors.CorralError` otherwise."""
+    host = Host(sc, ids, bus, plants, clock, speed)
+    opened = host.open_plants()
+    vehicles = [f for f, p in opened.items() if p.wall_clock]
+    if vehicles:
+        if len(ids) > 1:
+            raise CorralError(f"{', '.join(vehicles)}: a follower flying a vehicle runs in a "
+                              f"process of its own (its periods lock onto its vehicle's "
+                              f"telemetry); host it alone")
+        f = vehicles[0]
+        return {f: run_follower(sc, f, bus, host.uris[f], clock, speed or 1.0)}
+    host.subscribe()
+    with contextlib.ExitStack() as stack:
+        entered = {f: stack.enter_context(p) for f, p in opened.items()}
+        start = host.join()
+        if start is not None and clock == "lockstep":
+            host_lockstep(host, dict(entered), start)
+        elif start is not None:
+            host_realtime(host, dict(entered))
+    with host.inbox.cond:
+        rejected = dict(host.inbox.rejected_on)
+    for a in ids:
+        host.stats[a].rejected = sum(rejected.get(k, 0) for k in host.keys_of(a))
+    return host.stats
 
 
 def _join(bus: Bus, swarm: str, inbox: Inbox, agent_id: str, hello_timeout_s: float = 120.0,
@@ -51,7 +74,7 @@ def _join(bus: Bus, swarm: str, inbox: Inbox, agent_id: str, hello_timeout_s: fl
     and say hello until the clock speaks (the clock may start after us, and a hello sent
     before it subscribed is lost). ``poll`` runs between hellos (a vehicle follower's plant
     check and commands)."""
-    bus.subscribe(key(swarm, "clock"), inbox.on_message)
+    bus.subscribe(key(swarm, "clock"), inbox.subscriber(key(swarm, "clock")))
     bus.watch_alive(f"corral/{swarm}/alive/*", inbox.on_alive)
     if not alive:
         bus.declare_alive(key(swarm, "alive", agent_id))
@@ -69,80 +92,70 @@ def _join(bus: Bus, swarm: str, inbox: Inbox, agent_id: str, hello_timeout_s: fl
 
 def run_follower(sc: Scenario, fid: str, bus: Bus, plant_uri: str | None = None,
                  clock: str = "lockstep", speed: float = 1.0) -> RunStats:
-    """Run follower ``fid`` until the clock says stop. Blocks; owns the plant.
+    """Run follower ``fid`` alone until the clock says stop. Blocks; owns the plant.
 
     A plant on the wall clock (a vehicle) is prepared (armed, airborne) before the
     follower says hello, engaged when the run starts, and landed before it says done;
     meanwhile operator commands (``cmd/<fid>``) and the bus watch apply to it. Such a
     follower declares its liveliness before it connects to its vehicle: if it cannot
     start (no HEARTBEAT, the wrong sysid, a refusal), its liveliness goes with it and the
-    clock does not wait for its hello."""
+    clock does not wait for its hello. Any other plant runs as a host of one
+    (:func:`run_host`)."""
     spec = next(f for f in sc.followers if f.id == fid)
-    gains = synthesise_follower(spec, sc.S)
-    swarm, stats = sc.swarm, RunStats()
-    inbox = Inbox(Dims(eta=sc.n, position=len(sc.position)))
     uri = plant_uri or spec.plant
+    inbox = Inbox(Dims(eta=sc.n, position=len(sc.position)))
 
     def emit(rec: Record) -> None:
-        bus.publish(key(swarm, rec.kind, fid), encode(rec))
+        bus.publish(key(sc.swarm, rec.kind, fid), encode(rec))
 
     plant = open_plant(uri, spec, sc.dt_s, PlantPort(fid, speed, emit, inbox.peer_vehicles))
     vehicle = vehicle_of(plant)
-    if vehicle is not None and clock != "realtime":
+    if vehicle is None:
+        return run_host(sc, [fid], bus, {fid: uri}, clock, speed)[fid]
+    if clock != "realtime":
         raise PlantError(f"{fid}: plant {uri!r} runs on the wall clock; use --clock realtime")
+    gains = synthesise_follower(spec, sc.S)
+    stats = RunStats()
+    swarm = sc.swarm
     # only the agents it may hear in some graph: O(degree) messages per period, not O(N)
     for sender in sorted(FollowerCore(sc, gains, fid).senders):
         kind = "leader" if sender in sc.leader_ids else "beacon"
-        bus.subscribe(key(swarm, kind, sender), inbox.on_message)
-    if vehicle is not None:
-        bus.subscribe(f"corral/{swarm}/vehicle/*", inbox.on_message)
-        bus.subscribe(key(swarm, "cmd", fid), inbox.on_message)
-    if vehicle is not None:
-        bus.declare_alive(key(swarm, "alive", fid))
+        k = key(swarm, kind, sender)
+        bus.subscribe(k, inbox.subscriber(k))
+    for k in (f"corral/{swarm}/vehicle/*", key(swarm, "cmd", fid)):
+        bus.subscribe(k, inbox.subscriber(k))
+    bus.declare_alive(key(swarm, "alive", fid))
     with plant:
-        poll = None
-        if vehicle is not None:
-            vehicle.prepare()
+        vehicle.prepare()
 
-            def poll() -> None:
-                assert vehicle is not None
-                vehicle.state()  # raises once the vehicle's telemetry has gone silent
-                operator_commands(fid, vehicle, inbox, emit)
+        def poll() -> None:
+            assert vehicle is not None
+            vehicle.state()  # raises once the vehicle's telemetry has gone silent
+            operator_commands(fid, vehicle, inbox, emit)
 
-        _join(bus, swarm, inbox, fid, poll=poll, alive=vehicle is not None)
-        publish = bus.publish
-        if clock == "lockstep":
-            follower_lockstep(sc, fid, gains, plant, inbox, publish, stats)
-        else:
-            follower_realtime(sc, fid, gains, plant, vehicle, inbox, publish, stats, speed,
-                              poll, emit)
+        _join(bus, swarm, inbox, fid, poll=poll, alive=True)
+        follower_realtime(sc, fid, gains, plant, vehicle, inbox, bus.publish, stats, speed,
+                          poll, emit)
     stats.rejected = inbox.rejected
     return stats
 
 
 def run_leader(sc: Scenario, lid: str, bus: Bus, clock: str = "lockstep",
-               speed: float = 1.0) -> RunStats:
-    """Run leader ``lid`` (the exosystem) until the clock says stop. Blocks."""
-    stats = RunStats()
-    inbox = Inbox()
-    _join(bus, sc.swarm, inbox, lid)
-    if clock == "lockstep":
-        leader_lockstep(sc, lid, inbox, bus.publish, stats)
-    else:
-        leader_realtime(sc, lid, inbox, bus.publish, stats, speed)
-    stats.rejected = inbox.rejected
-    return stats
+               speed: float | None = None) -> RunStats:
+    """Run leader ``lid`` (the exosystem) alone until the clock says stop. Blocks."""
+    return run_host(sc, [lid], bus, None, clock, speed)[lid]
 
 
 class _TopologyRecords:
     """The graph schedule as ``TopologyEvent`` records, from the clock, which knows it:
-    the records the engine writes, so that a swarm's session has them too. Lockstep:
-    each one just before the clock releases its period (trigger(0) or update(k));
-    realtime: each at its period's start on the wall clock, from a thread started with
+    the records the engine writes, so that a swarm's session has them too. Lockstep: all
+    of them with the start, each stamped with its period's simulated time (the clock sees
+    no period go by: agents advance on each other's records; a recorder files by stamp).
+    Realtime: each at its period's start on the wall clock, from a thread started with
     the start and stopped with the stop. A range topology is one graph by name."""
 
-    def __init__(self, sc: Scenario, bus: Bus, speed: float | None) -> None:
-        self.sc, self.bus = sc, bus
+    def __init__(self, sc: Scenario, bus: Bus, clock: str, speed: float | None) -> None:
+        self.sc, self.bus, self.clock = sc, bus, clock
         self.switches = dict(graph_switches(sc))
         self.period_ns = round(sc.dt_s * 1e9 / (speed or 1.0))
         self._stop = threading.Event()
@@ -162,9 +175,9 @@ class _TopologyRecords:
 
     def before(self, msg: ClockTick) -> None:
         """Called with every clock message, before it is sent."""
-        if msg.phase == "trigger" or (msg.phase == "update" and msg.tick > 0):
-            if msg.tick in self.switches:
-                self._publish(msg.tick, 0)
+        if msg.phase == "start" and self.clock == "lockstep":
+            for k in sorted(self.switches):
+                self._publish(k, 0)
         elif msg.phase == "start":
             self._thread = threading.Thread(target=self._on_wall_clock, args=(msg.stamp_ns,),
                                             name="clock-topology", daemon=True)
@@ -182,16 +195,17 @@ def run_clock(sc: Scenario, bus: Bus, clock: str = "lockstep", expect: tuple[str
               speed: float | None = None, on_tick: Callable[[ClockTick], None] | None = None,
               hello_timeout_s: float = 120.0) -> tuple[int, int, float]:
     """Drive a swarm: wait for every agent (and ``expect``, e.g. the recorder) to say
-    hello, then release periods (lockstep) or publish the start (realtime); return the
-    number of periods run, of payloads rejected, and the seconds from the first release
-    (or the start) to the stop. An agent whose liveliness goes, or whose process
+    hello, then publish the start (lockstep: with the graph schedule's records); the stop
+    once the run is over. Returns the number of periods, of payloads rejected, and the
+    seconds from the start to the stop. An agent whose liveliness goes, or whose process
     ``corral swarm`` saw exit (an ``exit`` event), is no longer waited for -- its hello
     either: a follower that cannot start does not hold the start back. Blocks;
     ``on_tick`` is called on this thread with every clock message sent."""
     swarm = sc.swarm
     agents = set(sc.follower_ids) | set(sc.leader_ids)
     inbox = Inbox()
-    bus.subscribe(f"corral/{swarm}/ack/*", inbox.on_message)
+    acks = f"corral/{swarm}/ack/*"
+    bus.subscribe(acks, inbox.subscriber(acks))
     bus.subscribe(f"corral/{swarm}/event/*", inbox.on_exit)
     bus.watch_alive(f"corral/{swarm}/alive/*", inbox.on_alive)
     bus.declare_alive(key(swarm, "alive", "clock"))
@@ -206,7 +220,7 @@ def run_clock(sc: Scenario, bus: Bus, clock: str = "lockstep", expect: tuple[str
     if agents <= inbox.gone:
         raise RuntimeFault("clock: every agent left before the run")
     chan = key(swarm, "clock")
-    topology = _TopologyRecords(sc, bus, speed)
+    topology = _TopologyRecords(sc, bus, clock, speed)
 
     def send(msg: ClockTick) -> None:
         topology.before(msg)
@@ -222,7 +236,7 @@ def run_clock(sc: Scenario, bus: Bus, clock: str = "lockstep", expect: tuple[str
         if clock == "realtime":
             run_s = clock_realtime(sc, inbox, send, live, speed)
         else:
-            run_s = clock_lockstep(sc, inbox, send, live, speed)
+            run_s = clock_lockstep(sc, inbox, send, live)
     finally:
         topology.close()
     return sc.ticks, inbox.rejected, run_s

@@ -58,7 +58,7 @@ PosVec = Annotated[tuple[float, ...], says(dim="position")]
 Text64 = Annotated[str, Meta(max_length=64)]  # and a graph name
 Reason = Literal["initial", "event", "periodic", "heartbeat"]
 ClockPhase = Literal["trigger", "update", "start", "stop"]
-AckPhase = Literal["hello", "trigger", "done"]
+AckPhase = Literal["hello", "trigger", "done", "join"]
 EventKind = Literal["fence", "failsafe", "command", "warning", "statustext", "exit"]
 Action = Literal["land", "hold", "kill", "resume"]
 LIFECYCLE_STATES: Final = tuple(s.value for s in _Lifecycle)  # agent.vehicle's, in flight order
@@ -104,7 +104,10 @@ class LeaderState(_Record, frozen=True):
 
 class Telemetry(_Record, frozen=True):
     """A follower's ``x`` and ``eta`` at the start of a period, the ``u`` held over it, the
-    graph it used and each in-neighbour's weight in it (sender -> a_ij or b_ki, in order)."""
+    graph it used and each in-neighbour's weight in it (sender -> a_ij or b_ki, in order).
+    ``seq``: its newest beacon when sent -- lockstep sends a period's telemetry after the
+    next period's trigger check, so it names the beacon used in period ``tick + 1`` (0: not
+    given, as in sessions recorded before)."""
     agent_id: Id
     tick: Count
     stamp_ns: Count
@@ -114,6 +117,7 @@ class Telemetry(_Record, frozen=True):
     graph: Text64
     weights: dict[Id, Annotated[float, Meta(ge=0.0)]]
     deadline_misses: Count = 0
+    seq: Count = 0
 
 
 class TopologyEvent(_Record, frozen=True):
@@ -124,9 +128,10 @@ class TopologyEvent(_Record, frozen=True):
 
 
 class ClockTick(_Record, frozen=True):
-    """The clock's word. Lockstep: ``trigger`` (tick 0), ``update`` (advance period ``tick``
-    with exactly the beacons numbered ``seqs``, then check the next trigger), ``stop``.
-    Realtime: ``start`` (period k at wall time ``stamp_ns + k dt``), ``stop``."""
+    """The clock's word: ``start`` (lockstep: run from period 0, ``stamp_ns`` 0; realtime:
+    period k at wall time ``stamp_ns + k dt``), then ``stop``. ``trigger`` and ``update``
+    (``seqs``: the beacons a period used) are the lockstep words before agent hosts, still
+    read in sessions recorded then."""
     tick: Count
     stamp_ns: Count
     phase: ClockPhase
@@ -134,8 +139,10 @@ class ClockTick(_Record, frozen=True):
 
 
 class Ack(_Record, frozen=True):
-    """An agent's word to the clock: ``hello`` (ready), ``trigger`` (period ``tick``'s
-    trigger checked; ``seq``: its newest broadcast), ``done``. Misses: loop overruns."""
+    """An agent's word to the clock and its neighbours: ``hello`` (ready), ``join``
+    (restarted in a run in progress: it runs from period ``tick``), ``done`` (``tick``
+    periods run; ``seq``: its newest broadcast). Misses: loop overruns. ``trigger``: the
+    lockstep word before agent hosts, read in old sessions."""
     agent_id: Id
     tick: Count
     seq: Count

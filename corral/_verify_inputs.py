@@ -2,7 +2,9 @@
 
 :class:`Inputs` gives, for one follower and period, the input hypotheses to re-run its
 controller on (the beacons to hear, the leader states, the senders to forget): one for a
-``sim`` or ``lockstep`` session (what the engine or the clock's ``update`` says it used),
+``sim`` or ``lockstep`` session (what the engine says it used, or in lockstep the beacon
+each sender's telemetry of the period before named -- before agent hosts, the clock's
+``update``),
 and for a ``realtime`` session the arrival patterns that the recorded weights allow,
 ranked by how close their coupling term comes to the one the next recorded ``eta``
 implies (:mod:`corral.verify`'s docstring says why). :class:`RecordIndex` holds the
@@ -136,6 +138,8 @@ class Inputs:
                                        f"the recording")
                     leaders.append(ls)
             return [(tuple(beacons), tuple(leaders), gone)]
+        if self.clock == "lockstep" and not idx.updates:
+            return [self._named(core, k)]
         if self.clock != "realtime":  # sim, or a lockstep period whose update was lost
             beacons = []
             for s in sorted(senders - self.leader_ids):
@@ -170,6 +174,35 @@ class Inputs:
         return [(tuple(c for c in combo if isinstance(c, Beacon)),
                  tuple(c for c in combo if isinstance(c, LeaderState)), ())
                 for combo in combos]
+
+    def _named(self, core: FollowerCore, k: int) -> Hypothesis:
+        """Lockstep (agent hosts, no clock updates): the beacons the senders' telemetry of
+        period k - 1 named, and the leaders' states of period k; a sender with no
+        telemetry of k - 1 had left."""
+        idx, senders = self.idx, core.senders
+        beacons, gone = [], []
+        for s in sorted(senders - self.leader_ids):
+            if k == 0:
+                q = 1
+            else:
+                prev = idx.tele.get(s, {}).get(k - 1)
+                if prev is None:
+                    gone.append(s)
+                    continue
+                q = prev.seq
+            if q > 0 and core.heard_seq(s) != q:
+                b = idx.beacon_seq.get(s, {}).get(q)
+                if b is None:
+                    raise Missing(f"beacon #{q} of {s} (named for period {k}) is not in the "
+                                  f"recording")
+                beacons.append(b)
+        leaders = []
+        for s in sorted(senders & self.leader_ids):
+            ls = idx.leader_at.get(s, {}).get(k)
+            if ls is None:
+                raise Missing(f"the state of leader {s} for period {k} is not in the recording")
+            leaders.append(ls)
+        return (tuple(beacons), tuple(leaders), tuple(gone))
 
     def _solve(self, core: FollowerCore, k: int, x: Arr,
                options: list[list[Beacon | LeaderState | None]],

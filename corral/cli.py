@@ -182,31 +182,63 @@ def _bus(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     return ZenohBus(zenoh_options_from_args(args))
 
 
+def _agent_ids(args: argparse.Namespace, sc: Scenario) -> list[str]:
+    """``--id A --id B`` and ``--ids A,B``, in that order, checked against the scenario."""
+    ids = list(args.id or []) + [a for item in args.ids or [] for a in item.split(",") if a]
+    if not ids:
+        raise CorralError("expected --id ID (repeatable) or --ids ID,ID,...")
+    agents = set(sc.follower_ids) | set(sc.leader_ids)
+    for a in ids:
+        if a not in agents:
+            raise CorralError(f"--id {a}: not an agent of {sc.source} (followers "
+                              f"{', '.join(sc.follower_ids)}; leaders "
+                              f"{', '.join(sc.leader_ids)})")
+    twice = sorted({a for a in ids if ids.count(a) > 1})
+    if twice:
+        raise CorralError(f"--id {twice[0]}: given twice")
+    return ids
+
+
 def cmd_agent(args: argparse.Namespace) -> int:
-    from agent.runtime import run_follower, run_leader
+    from agent.runtime import run_host
 
     sc = _load(args)
-    if args.id in sc.leader_ids:
-        with _bus(args) as bus:
-            stats = run_leader(sc, args.id, bus, args.clock, args.speed or 1.0)
-    elif args.id in sc.follower_ids:
-        uri = args.plant or next(f.plant for f in sc.followers if f.id == args.id)
-        if uri.startswith("mavlink"):  # a vehicle: checked before the bus opens; its log
-            if args.clock != "realtime":
-                raise CorralError(f"{args.id}: plant {uri!r} runs on the wall clock; use "
-                                  f"--clock realtime")
-            import logging
+    ids = _agent_ids(args, sc)
+    plants: dict[str, str] = {}
+    for item in args.plant or []:
+        fid, sep, uri = item.partition("=") if "=" in item.split(":", 1)[0] else ("", "", item)
+        if not sep:  # a bare URI: the plant of the one follower given
+            followers = [a for a in ids if a in sc.follower_ids]
+            if len(followers) != 1:
+                raise CorralError(f"--plant {item!r}: expected FOLLOWER=URI when hosting "
+                                  f"{len(followers)} followers")
+            fid = followers[0]
+        if fid not in ids or fid not in sc.follower_ids:
+            raise CorralError(f"--plant {item!r}: {fid} is not a follower given with --id")
+        plants[fid] = uri
+    uris = {f: plants.get(f) or next(s.plant for s in sc.followers if s.id == f)
+            for f in ids if f in sc.follower_ids}
+    vehicles = [f for f, uri in uris.items() if uri.startswith("mavlink")]
+    if vehicles:  # checked before the bus opens; a vehicle's log
+        if args.clock != "realtime":
+            raise CorralError(f"{vehicles[0]}: plant {uris[vehicles[0]]!r} runs on the wall "
+                              f"clock; use --clock realtime")
+        if len(ids) > 1:
+            raise CorralError(f"{', '.join(vehicles)}: a follower flying a vehicle runs in a "
+                              f"process of its own; host it alone")
+        import logging
 
-            logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
-        with _bus(args) as bus:
-            stats = run_follower(sc, args.id, bus, args.plant, args.clock, args.speed or 1.0)
-    else:
-        raise CorralError(f"--id {args.id}: not an agent of {sc.source} "
-                          f"(followers {', '.join(sc.follower_ids)}; leaders "
-                          f"{', '.join(sc.leader_ids)})")
-    print(f"{args.id}: {stats.ticks} periods, {stats.broadcasts} broadcasts, "
-          f"{stats.deadline_misses} deadline misses, {stats.rejected} payloads rejected")
-    return 0
+        logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    if len(ids) > 1:
+        print(f"hosting {len(ids)} agents: {' '.join(ids)}", flush=True)
+    with _bus(args) as bus:
+        stats = run_host(sc, ids, bus, plants, args.clock, args.speed)
+    for a in ids:
+        st = stats[a]
+        out = f" (taken out: {st.failed})" if st.failed else ""
+        print(f"{a}: {st.ticks} periods, {st.broadcasts} broadcasts, "
+              f"{st.deadline_misses} deadline misses{out}, {st.rejected} payloads rejected")
+    return 1 if any(st.failed for st in stats.values()) else 0
 
 
 def cmd_clock(args: argparse.Namespace) -> int:
@@ -344,7 +376,7 @@ def cmd_swarm(args: argparse.Namespace) -> int:
     res = run_swarm(sc, args.scenario, _overrides(args), out, clock, args.speed, plants,
                     foxglove_port=args.foxglove,
                     progress=sys.stderr.isatty() and not args.quiet,
-                    on_agent_exit=args.on_agent_exit)
+                    on_agent_exit=args.on_agent_exit, hosts=args.hosts)
     # what the launcher saw that the session could not hold (a failure after the stop)
     late = [{"agent": d.name, "t_s": None, "last_tick": None, "reason": f"at the end: {d.reason}"}
             for d in res.failed]
@@ -354,11 +386,20 @@ def cmd_swarm(args: argparse.Namespace) -> int:
 
         write_report(res.session, out, extra_left=late)
     if not args.quiet:
-        print(f"{sc.name}: {res.ticks} periods over {len(sc.followers) + len(sc.leaders)} "
-              f"agent processes in {res.wall_s:.2f} s; containment error "
-              f"{_err_text(summary)}; {res.broadcasts} broadcasts")
+        agents = len(sc.followers) + len(sc.leaders)
+        where = (f"{agents} agent processes" if all(len(v) == 1 for v in res.hosts.values())
+                 else f"{agents} agents on {len(res.hosts)} "
+                      f"host{'s' if len(res.hosts) > 1 else ''}")
+        ticks = int(summary.get("ticks") or res.ticks)
+        rate = ticks / res.run_s if res.run_s > 0 else float("nan")
+        print(f"{sc.name}: {ticks} periods ({ticks * sc.dt_s:g} s simulated) over {where} "
+              f"in {res.run_s:.2f} s of run: {rate:.0f} periods/s, "
+              f"{rate * sc.dt_s:.1f}x real time (start-up {res.startup_s:.1f} s, "
+              f"{res.wall_s:.1f} s in all); containment error {_err_text(summary)}; "
+              f"{sum(summary.get('broadcasts', {}).values())} broadcasts")
         print(f"wrote {res.session}, {out / 'summary.json'}"
-              + (f", {out / 'report.html'}" if args.report else "") + f", logs in {out / 'logs'}")
+              + (f", {out / 'report.html'}" if args.report else "")
+              + f", logs in {out / 'logs'} (hosts.txt: the agents of each host)")
         print(_verdict_text(summary))
     for d in res.failed:
         print(f"error: {d.name} failed: {d.reason} (log: {out / 'logs' / (d.name + '.log')})",
@@ -413,10 +454,15 @@ def _parser() -> argparse.ArgumentParser:
                             "at most X times faster (default: as fast as possible)")
         add_zenoh_arguments(p)
 
-    p = sub.add_parser("agent", help="run one leader or follower (one OS process)")
+    p = sub.add_parser("agent", help="run leaders and followers in one OS process (a host)")
     scenario_args(p)
-    p.add_argument("--id", required=True, help="the agent's id in the scenario")
-    p.add_argument("--plant", metavar="URI", help="plant backend (default: the scenario's)")
+    p.add_argument("--id", action="append", metavar="ID",
+                   help="an agent's id in the scenario (repeatable: one process hosts them all)")
+    p.add_argument("--ids", action="append", metavar="ID,ID,...",
+                   help="agents' ids, comma-separated (with or instead of --id)")
+    p.add_argument("--plant", action="append", metavar="[FOLLOWER=]URI",
+                   help="plant backend of a hosted follower (default: the scenario's; "
+                        "repeatable; FOLLOWER= may be left out when hosting one)")
     runtime_args(p)
     p.set_defaults(func=cmd_agent)
 
@@ -444,6 +490,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--clock", choices=("lockstep", "realtime"),
                    help="default: realtime if a follower flies a vehicle, else lockstep")
     p.add_argument("--speed", type=float, metavar="X", help="see corral agent --speed")
+    p.add_argument("--hosts", default="auto", metavar="N|auto|per-agent",
+                   help="where the agents run: N agent hosts (processes), auto (default: the "
+                        "layout measured fastest here) or per-agent (one process per agent, "
+                        "as deployed)")
     p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
                    help="serve the swarm live to the Foxglove app on ws://127.0.0.1:PORT "
                         "(default 8765; 0: any free port)")

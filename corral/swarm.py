@@ -1,4 +1,4 @@
-"""``corral swarm``: one OS process per agent, a clock and a recorder, on loopback.
+"""``corral swarm``: the agents on their hosts, a clock and a recorder, on loopback.
 
 The launcher validates the scenario first (nothing starts on bad input), then opens
 its own Zenoh session in router mode on ``tcp/127.0.0.1:<free port>`` -- the embedded
@@ -6,7 +6,15 @@ hub, so no router or configuration is needed -- and starts the children as Zenoh
 clients of it, multicast scouting off: nothing leaves loopback and a second swarm on
 the same machine has its own hub. The hub's endpoint is written to a per-user runtime
 file named after the swarm (:mod:`corral.hubs`) while the swarm runs, which is how
-``corral fleet`` finds it. Each child's output goes to ``DIR/logs/<name>.log``.
+``corral fleet`` finds it. Each child's output goes to ``DIR/logs/<name>.log``;
+``DIR/logs/hosts.txt`` lists the hosts and the agents on each.
+
+Where the agents run is the *layout* (:func:`layout`, ``--hosts``): ``per-agent``, one
+process per agent (the deployment layout: one agent per companion computer); ``N``, N
+agent hosts (``corral agent --id ...``, agent/host.py), the agents shared out in order;
+``auto``, the layout measured fastest on this kind of machine (BENCHMARKS.md): one host for
+every agent, the recorder apart. A follower flying a vehicle always has a process of its
+own. What travels on the bus is the same in every layout.
 
 An agent that exits during the run leaves it, and the others go on without it (the
 clock stops waiting for it, its neighbours drop its edges: the graph as heard); the
@@ -43,7 +51,6 @@ if TYPE_CHECKING:
 from agent.errors import CorralError, WireError
 from agent.scenario import Scenario
 from agent.wire import (
-    Beacon,
     ClockTick,
     Telemetry,
     VehicleEvent,
@@ -55,14 +62,17 @@ from agent.wire import (
 from corral.hubs import HubRecord, register_hub
 
 __all__ = [
+    "HOSTS_AUTO",
     "MAVLINK_SIM",
     "ON_AGENT_EXIT",
+    "PER_AGENT",
     "Child",
     "Departure",
     "SwarmProcesses",
     "SwarmResult",
     "free_port",
     "hub_configs",
+    "layout",
     "run_swarm",
 ]
 
@@ -72,6 +82,47 @@ STOP_TIMEOUT_S = 10.0
 MAVLINK_SIM = "mavlink-sim"
 #: what an agent's exit during the run does: the others go on, or everyone stops
 ON_AGENT_EXIT = ("continue", "stop")
+#: ``--hosts`` values besides a number
+PER_AGENT, HOSTS_AUTO = "per-agent", "auto"
+
+
+def _auto_hosts(sc: Scenario) -> int:
+    """How many agent hosts ``auto`` runs: one (BENCHMARKS.md, "Layouts": on two cores,
+    with the recorder apart, one host beat two at every swarm size measured, from the
+    paper's 7 agents to 1,000, because a second host pays for every record it takes from
+    the first, and its periods wait for them)."""
+    return 1
+
+
+def layout(sc: Scenario, hosts: str | int, vehicles: Sequence[str] = ()) -> dict[str, list[str]]:
+    """Where the agents run: process name -> the agents it hosts, in the order they are
+    given to it. ``hosts``: :data:`PER_AGENT` (each agent a process named by its id),
+    :data:`HOSTS_AUTO`, or a number of hosts (``host1``, ``host2``, ...; leaders first,
+    then followers, shared out in order, as evenly as they go). ``vehicles`` (followers
+    flying one) each get a process of their own, named by their id. Raises CorralError
+    for a bad ``hosts``."""
+    agents = [a for a in (*sc.leader_ids, *sc.follower_ids) if a not in vehicles]
+    if hosts == PER_AGENT:
+        return {a: [a] for a in (*sc.leader_ids, *sc.follower_ids)}
+    if hosts == HOSTS_AUTO:
+        n = _auto_hosts(sc)
+    else:
+        try:
+            n = int(hosts)
+        except ValueError:
+            raise CorralError(f"--hosts {hosts!r}: expected a number of hosts, "
+                              f"{HOSTS_AUTO} or {PER_AGENT}") from None
+        if n < 1:
+            raise CorralError(f"--hosts {n}: expected at least one host")
+    n = max(1, min(n, len(agents)))
+    out: dict[str, list[str]] = {}
+    for h in range(n):
+        lo, hi = h * len(agents) // n, (h + 1) * len(agents) // n
+        if hi > lo:
+            out[f"host{h + 1}"] = agents[lo:hi]
+    for f in vehicles:
+        out[f] = [f]
+    return out
 
 
 @dataclass
@@ -126,10 +177,17 @@ class Departure:
 
 @dataclass
 class SwarmResult:
+    """What a run of the swarm did: ``ticks`` periods the watched followers reached,
+    ``run_s`` seconds from the clock's start to its stop as the launcher heard them (the
+    run proper; ``wall_s`` includes start-up and the recorder's last writes),
+    ``startup_s`` from launch to the start."""
+
     session: Path
     ticks: int = 0
-    broadcasts: int = 0
     wall_s: float = 0.0
+    run_s: float = 0.0
+    startup_s: float = 0.0
+    hosts: dict[str, list[str]] = field(default_factory=dict)
     exit_codes: dict[str, int] = field(default_factory=dict)
     departures: list[Departure] = field(default_factory=list)
 
@@ -163,7 +221,8 @@ class SwarmProcesses:
 
     def __init__(self, sc: Scenario, scenario_path: str, overrides: Sequence[str], out: Path,
                  clock: str = "lockstep", speed: float | None = None,
-                 plants: dict[str, str] | None = None, on_agent_exit: str = "continue") -> None:
+                 plants: dict[str, str] | None = None, on_agent_exit: str = "continue",
+                 hosts: str | int = HOSTS_AUTO) -> None:
         if on_agent_exit not in ON_AGENT_EXIT:
             raise CorralError(f"--on-agent-exit: expected one of {', '.join(ON_AGENT_EXIT)}, "
                               f"found {on_agent_exit!r}")
@@ -194,12 +253,15 @@ class SwarmProcesses:
         #: children that run until stopped (not waited for at the end of the run)
         self.services = frozenset(argv)
         argv["recorder"] = [*cli, "record", *common, "--out", str(self.session)]
-        for ld in sc.leaders:
-            argv[ld.id] = [*cli, "agent", *common, "--id", ld.id]
-        for f in sc.followers:
-            extra = ["--plant", plants[f.id]] if f.id in plants else []
-            argv[f.id] = [*cli, "agent", *common, "--id", f.id, *extra]
+        vehicles = [f for f, uri in plants.items() if uri.startswith("mavlink")]
+        #: process name -> the agents it hosts
+        self.hosts = layout(sc, hosts, vehicles)
+        self._cli, self._common = cli, common
+        for name, ids in self.hosts.items():
+            argv[name] = self._agent_argv(ids, plants)
         argv["clock"] = [*cli, "clock", *common, "--expect", "recorder"]
+        (self.logs / "hosts.txt").write_text(
+            "".join(f"{name}: {' '.join(ids)}\n" for name, ids in self.hosts.items()))
         self.plants = plants
         self.children = {name: Child(name, a, self.logs / f"{name}.log") for name, a in argv.items()}
         self.env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -243,14 +305,17 @@ class SwarmProcesses:
             msg = decode("clock", payload)
         except WireError:
             return
-        if isinstance(msg, ClockTick) and msg.phase in ("trigger", "update", "start"):
-            self._run_ns = msg.stamp_ns
-            if msg.phase == "start":
-                self._epoch_ns = msg.stamp_ns
+        if isinstance(msg, ClockTick) and msg.phase == "start":
+            self._epoch_ns = msg.stamp_ns
+
+    def heard(self, stamp_ns: int) -> None:
+        """A record of the run at ``stamp_ns`` was heard (lockstep's time goes by in the
+        agents' records; the clock only starts and stops it). Any thread."""
+        self._run_ns = max(self._run_ns, stamp_ns)
 
     def run_ns(self) -> int:
-        """The run's time now, in its records' terms (lockstep: simulated; realtime: the
-        epoch plus wall time elapsed times the speed)."""
+        """The run's time now, in its records' terms (lockstep: simulated, the newest
+        period heard; realtime: the epoch plus wall time elapsed times the speed)."""
         if self.clock == "realtime":
             if not self._epoch_ns:  # before the start: the wall clock, as the records have it
                 return time.time_ns()
@@ -260,15 +325,33 @@ class SwarmProcesses:
     def _left(self, c: Child, code: int) -> Departure:
         """Record ``c``'s exit in the session (an ``exit`` event) and return it."""
         d = Departure(c.name, code, c.why(code), time.time_ns())
-        if self.hub is not None and c.name in self.sc.follower_ids + self.sc.leader_ids:
+        if self.hub is not None:
             detail = d.reason if len(d.reason) <= 200 else d.reason[:199] + "…"
-            self.hub.publish(key(self.sc.swarm, "event", c.name),
-                             encode(VehicleEvent(c.name, self.run_ns(), "exit", detail)))
+            for agent in self.hosts.get(c.name, ()):  # a host's exit is all of its agents'
+                self.hub.publish(key(self.sc.swarm, "event", agent),
+                                 encode(VehicleEvent(agent, self.run_ns(), "exit", detail)))
         return d
 
     def start(self, names: Sequence[str] | None = None) -> None:
         for name in names or list(self.children):
             self.children[name].start(self.env)
+
+    def _agent_argv(self, ids: Sequence[str], plants: dict[str, str]) -> list[str]:
+        extra = [a for f in ids if f in plants for a in ("--plant", f"{f}={plants[f]}")]
+        which = [f"--ids={','.join(ids)}"] if len(ids) > 1 else ["--id", ids[0]]
+        return [*self._cli, "agent", *self._common, *which, *extra]
+
+    def spawn(self, name: str, ids: Sequence[str], plants: dict[str, str] | None = None) -> None:
+        """Start one more agent host ``name`` for ``ids`` (e.g. an agent restarted on a
+        process of its own after its host took it out), logging to ``logs/<name>.log``."""
+        c = Child(name, self._agent_argv(ids, dict(plants or {})), self.logs / f"{name}.log")
+        self.children[name] = c
+        self.hosts[name] = list(ids)
+        c.start(self.env)
+
+    def host_of(self, agent: str) -> str:
+        """The name of the process that hosts ``agent``."""
+        return next(name for name, ids in self.hosts.items() if agent in ids)
 
     def kill(self, name: str) -> None:
         """SIGKILL one child and reap it."""
@@ -342,53 +425,56 @@ class SwarmProcesses:
 def run_swarm(sc: Scenario, scenario_path: str, overrides: Sequence[str], out: Path,
               clock: str = "lockstep", speed: float | None = None,
               plants: dict[str, str] | None = None, progress: bool = False,
-              foxglove_port: int | None = None, on_agent_exit: str = "continue") -> SwarmResult:
+              foxglove_port: int | None = None, on_agent_exit: str = "continue",
+              hosts: str | int = HOSTS_AUTO) -> SwarmResult:
     """Run the swarm to the end; the agents that left on the way are in the result's
     ``departures`` (see :meth:`SwarmProcesses.supervise` for what raises CorralError,
-    after stopping every child). The session is at ``out/session.mcap``. ``foxglove_port``: also serve
-    the swarm live over Foxglove's WebSocket protocol on 127.0.0.1 (0: any free port)."""
+    after stopping every child). The session is at ``out/session.mcap``. ``hosts``: the
+    layout (:func:`layout`). ``foxglove_port``: also serve the swarm live over Foxglove's
+    WebSocket protocol on 127.0.0.1 (0: any free port)."""
     result = SwarmResult(out / "session.mcap")
     lock = threading.Lock()
-    followers = set(sc.follower_ids)
-    bar = _Bar(sc.ticks, progress, sc.dt_s)
+    t0 = time.perf_counter()
+    marks: dict[str, float] = {}
 
     def on_clock(_k: str, payload: bytes) -> None:
         try:
             msg = decode("clock", payload)
         except WireError:
             return
-        if isinstance(msg, ClockTick) and msg.phase == "update":
+        if isinstance(msg, ClockTick) and msg.phase in ("start", "stop"):
             with lock:
-                result.ticks = msg.tick + 1
-                result.broadcasts = sum(q for a, q in msg.seqs.items() if a in followers)
-            bar.update(result.ticks, result.broadcasts)
+                marks.setdefault(msg.phase, time.perf_counter())
 
-    def on_realtime(k: str, payload: bytes) -> None:
-        """Realtime has no update messages: count periods from one follower's telemetry
-        and broadcasts from the beacons."""
-        try:
-            _kind, _sender, rec = decode_keyed(k, payload)
-        except WireError:
-            return
-        with lock:
-            if isinstance(rec, Beacon):
-                result.broadcasts += 1
-            elif isinstance(rec, Telemetry):
-                result.ticks = max(result.ticks, rec.tick + 1)
-        bar.update(result.ticks, result.broadcasts)
-
-    t0 = time.perf_counter()
     try:
         with SwarmProcesses(sc, scenario_path, overrides, out, clock, speed, plants,
-                            on_agent_exit) as sw:
+                            on_agent_exit, hosts) as sw:
             assert sw.hub is not None
-            if clock == "lockstep":
-                sw.hub.subscribe(key(sc.swarm, "clock"), on_clock)
-            else:
-                sw.hub.subscribe(f"corral/{sc.swarm}/beacon/*", on_realtime)
-                # one follower's telemetry is enough to count periods (if it leaves, the
-                # bar stops; the run goes on)
-                sw.hub.subscribe(key(sc.swarm, "telemetry", sc.follower_ids[0]), on_realtime)
+            result.hosts = sw.hosts
+            # progress: the first follower of each host, whose periods are its host's; one
+            # process per agent: the first follower's, for all (one subscription, as before)
+            shown = sw.hosts
+            if all(len(ids) == 1 for ids in shown.values()):
+                shown = {"swarm": [*sc.leader_ids, *sc.follower_ids]}
+            bar = _Bar(sc, shown, progress)
+            watched = {name: next((a for a in ids if a in sc.follower_ids), None)
+                       for name, ids in shown.items()}
+            host_of = {f: name for name, f in watched.items() if f is not None}
+
+            def on_telemetry(k: str, payload: bytes) -> None:
+                try:
+                    _kind, sender, rec = decode_keyed(k, payload)
+                except WireError:
+                    return
+                if isinstance(rec, Telemetry) and sender in host_of:
+                    with lock:
+                        result.ticks = max(result.ticks, rec.tick + 1)
+                    sw.heard(rec.stamp_ns)
+                    bar.update(host_of[sender], rec.tick + 1)
+
+            sw.hub.subscribe(key(sc.swarm, "clock"), on_clock)
+            for f in host_of:
+                sw.hub.subscribe(key(sc.swarm, "telemetry", f), on_telemetry)
             with contextlib.ExitStack() as live:
                 if foxglove_port is not None:
                     from corral.foxglove import serve_live  # bridge: only when asked for
@@ -396,12 +482,18 @@ def run_swarm(sc: Scenario, scenario_path: str, overrides: Sequence[str], out: P
                     view = live.enter_context(serve_live(sw.hub, sc.swarm, foxglove_port,
                                                          position=sc.position))
                     print(f"foxglove: live view on ws://127.0.0.1:{view.port}", flush=True)
-                sw.start()
-                result.departures = sw.supervise()
+                try:
+                    sw.start()
+                    result.departures = sw.supervise()
+                finally:
+                    bar.close()
             result.exit_codes = {n: c for n, c in sw.exit_codes().items() if c is not None}
     finally:
-        bar.close()
-    result.wall_s = time.perf_counter() - t0
+        result.wall_s = time.perf_counter() - t0
+    with lock:
+        if "start" in marks:
+            result.startup_s = marks["start"] - t0
+            result.run_s = marks.get("stop", marks["start"]) - marks["start"]
     return result
 
 
@@ -428,30 +520,48 @@ def _stop_all(children: list[Child]) -> None:
 
 
 class _Bar:
-    """A rich progress bar of simulated time, ticks per second and broadcasts."""
+    """A rich progress display: a bar of simulated time per host (up to
+    :attr:`SHOWN`; the rest summed in one line), its agents and its periods per second."""
 
-    def __init__(self, total: int, enabled: bool, dt_s: float = 0.01) -> None:
+    SHOWN = 8
+
+    def __init__(self, sc: Scenario, hosts: dict[str, list[str]], enabled: bool) -> None:
         self.prog = None
-        self.dt_s = dt_s
+        self.dt_s = sc.dt_s
         if not enabled:
             return
         from rich.progress import BarColumn, Progress, TextColumn
 
-        self.prog = Progress(TextColumn("swarm"), BarColumn(),
+        self.prog = Progress(TextColumn("{task.description}"), BarColumn(),
                              TextColumn("{task.fields[sim_s]:7.2f} s simulated"),
-                             TextColumn("{task.completed}/{task.total} ticks"),
-                             TextColumn("{task.fields[rate]:.0f} ticks/s"),
-                             TextColumn("{task.fields[bcast]} broadcasts"), transient=True)
-        self.task = self.prog.add_task("swarm", total=total, rate=0.0, bcast=0, sim_s=0.0)
-        self.t0 = time.perf_counter()
+                             TextColumn("{task.completed}/{task.total} periods"),
+                             TextColumn("{task.fields[rate]:.0f} periods/s"), transient=True)
+        names = list(hosts)
+        self.tasks = {}
+        for name in names[:self.SHOWN]:
+            self.tasks[name] = self.prog.add_task(f"{name}: {_agents_text(hosts[name])}",
+                                                  total=sc.ticks, rate=0.0, sim_s=0.0)
+        if len(names) > self.SHOWN:
+            rest = self.prog.add_task(f"and {len(names) - self.SHOWN} more hosts",
+                                      total=sc.ticks, rate=0.0, sim_s=0.0)
+            self.tasks |= dict.fromkeys(names[self.SHOWN:], rest)
+        self.t0: float | None = None
         self.prog.start()
 
-    def update(self, ticks: int, broadcasts: int) -> None:
-        if self.prog is not None and (ticks % 20 == 0):
-            rate = ticks / max(1e-9, time.perf_counter() - self.t0)
-            self.prog.update(self.task, completed=ticks, rate=rate, bcast=broadcasts,
-                             sim_s=ticks * self.dt_s)
+    def update(self, host: str, ticks: int) -> None:
+        """Called on the hub's callback thread with a host's newest period count."""
+        if self.prog is None or ticks % 20:
+            return
+        now = time.perf_counter()
+        if self.t0 is None:
+            self.t0 = now
+        rate = ticks / max(1e-9, now - self.t0)
+        self.prog.update(self.tasks[host], completed=ticks, rate=rate, sim_s=ticks * self.dt_s)
 
     def close(self) -> None:
         if self.prog is not None:
             self.prog.stop()
+
+
+def _agents_text(ids: list[str], most: int = 6) -> str:
+    return " ".join(ids) if len(ids) <= most else f"{' '.join(ids[:most])} … ({len(ids)} agents)"

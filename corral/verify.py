@@ -11,9 +11,11 @@ What the follower had, by kind of session:
 
 * ``sim``: every beacon broadcast up to and including period k (the newest of each
   sender) and the leaders' states of period k -- the engine's semantics, exactly;
-* ``lockstep``: exactly the beacons the clock's ``update(k, seqs)`` named, and the
-  leaders' states of period k -- what the runtime used, exactly. A follower gone from
-  ``seqs`` is forgotten, as the runtime does;
+* ``lockstep``: exactly the beacon each sender's telemetry of period k - 1 named (its
+  ``seq``; period 0: beacon 1), and the leaders' states of period k -- what the runtime
+  used, exactly. A sender without telemetry of period k - 1 had left: it is forgotten,
+  as the runtime does (sessions recorded before hosts: the beacons the clock's
+  ``update(k, seqs)`` named; a follower gone from ``seqs`` is forgotten);
 * ``realtime``: the runtime used the newest beacon and leader state that had
   *arrived*, and arrival is not recorded. For each period and in-neighbour the
   candidates are the recorded ones stamped at or before the period, or keeping the one
@@ -366,8 +368,8 @@ class _Checker:
 _INPUTS: Final = {
     "sim": "every beacon broadcast up to each period and the leaders' states of the period "
            "(the engine's semantics): exact",
-    "lockstep": "the beacons each period's clock update named and the leaders' states of "
-                "the period: exact",
+    "lockstep": "the beacons each sender's telemetry named for the period (before hosts: "
+                "each period's clock update) and the leaders' states of the period: exact",
     "realtime": "not recorded as received; inferred per period from the recorded beacons "
                 "and leader states stamped at or before it (or kept from before) that "
                 "reproduce the period's recorded weights and the next period's eta, so "

@@ -2,32 +2,37 @@
 
 from __future__ import annotations
 
+import os
 import threading
 from collections.abc import Sequence
 from pathlib import Path
 
 from agent.errors import WireError
 from agent.scenario import load_scenario
-from agent.wire import ClockTick, decode, key
-from corral.swarm import SwarmProcesses
-from tests.conftest import PAPER
+from agent.wire import Telemetry, decode_keyed, key
+from corral.swarm import HOSTS_AUTO, SwarmProcesses
+from tests.conftest import PAPER, ROOT
+
+#: put on PYTHONPATH, it registers the test plant backend ``faulty:`` (tests/plugins)
+PLUGINS = ROOT / "tests" / "plugins"
 
 
 class TickWatch:
-    """Sets events as the clock releases periods (the hub hears every clock message)."""
+    """Sets events as a follower's periods go by (the hub hears its telemetry)."""
 
-    def __init__(self) -> None:
+    def __init__(self, fid: str = "F1") -> None:
+        self.fid = fid
         self.tick = -1
         self.cond = threading.Condition()
 
-    def on_clock(self, _k: str, payload: bytes) -> None:
+    def on_telemetry(self, k: str, payload: bytes) -> None:
         try:
-            msg = decode("clock", payload)
+            _kind, _sender, rec = decode_keyed(k, payload)
         except WireError:
             return  # a foreign test payload
-        if isinstance(msg, ClockTick) and msg.phase == "update":
+        if isinstance(rec, Telemetry):
             with self.cond:
-                self.tick = msg.tick
+                self.tick = max(self.tick, rec.tick)
                 self.cond.notify_all()
 
     def wait_tick(self, k: int, timeout_s: float = 60.0) -> bool:
@@ -36,12 +41,16 @@ class TickWatch:
 
 
 def processes(out: Path, overrides: Sequence[str], clock: str = "lockstep",
-              speed: float | None = None) -> tuple[SwarmProcesses, TickWatch]:
+              speed: float | None = None, hosts: str | int = HOSTS_AUTO,
+              plants: dict[str, str] | None = None) -> tuple[SwarmProcesses, TickWatch]:
+    """The paper swarm's processes (not started), children able to load the test plants."""
     sc = load_scenario(PAPER, list(overrides))
-    sw = SwarmProcesses(sc, str(PAPER), overrides, out, clock, speed)
+    sw = SwarmProcesses(sc, str(PAPER), overrides, out, clock, speed, plants, hosts=hosts)
+    sw.env["PYTHONPATH"] = os.pathsep.join(
+        p for p in (str(PLUGINS), str(ROOT), os.environ.get("PYTHONPATH", "")) if p)
     return sw, TickWatch()
 
 
 def attach(sw: SwarmProcesses, watch: TickWatch) -> None:
     assert sw.hub is not None
-    sw.hub.subscribe(key(sw.sc.swarm, "clock"), watch.on_clock)
+    sw.hub.subscribe(key(sw.sc.swarm, "telemetry", watch.fid), watch.on_telemetry)

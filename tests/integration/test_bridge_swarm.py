@@ -212,10 +212,11 @@ def drill(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Drill]:
             proc.wait(timeout=30)
             d.f5_exit_ns = time.time_ns()
             d.leaders_killed_ns = time.time_ns()
-            sw.kill("LA")
-            sw.kill("LB")
+            leaders = sorted({sw.host_of("LA"), sw.host_of("LB")})  # vehicles are hosted alone
+            for host in leaders:
+                sw.kill(host)
             assert watch.wait(lambda: watch.state_of("F3") == "holding")
-            sw.supervise(ignore=["LA", "LB", "F5"])
+            sw.supervise(ignore=[*leaders, "F5"])
             d.codes = sw.exit_codes()
         d.session = read_session(sw.session)
         yield d

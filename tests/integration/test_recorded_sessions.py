@@ -22,6 +22,9 @@ DATA = Path(__file__).resolve().parents[1] / "data"
 SESSIONS = ("paper-sim.mcap", "paper-lockstep.mcap", "quad-realtime.mcap", "every-kind.mcap")
 KINDS = ("beacon", "leader", "telemetry", "topology", "clock", "ack", "presence", "vehicle",
          "lifecycle", "event", "cmd")
+#: fields added since these were recorded (optional, with a default that means "not
+#: given"): a record read from them encodes back with the default added
+ADDED_SINCE = {"telemetry": {"seq": 0}}
 
 
 def _raw(name: str) -> list[tuple[str, str, bytes]]:
@@ -43,7 +46,9 @@ def test_every_record_encodes_back_to_the_recorded_json(name: str) -> None:
     session = read_session(DATA / name)
     for msg, (_schema, topic, payload) in zip(session.messages, _raw(name), strict=True):
         assert msg.topic == topic
-        assert json.loads(wire.encode(msg.record)) == json.loads(payload), topic
+        recorded = json.loads(payload)
+        added = {k: v for k, v in ADDED_SINCE.get(msg.kind, {}).items() if k not in recorded}
+        assert json.loads(wire.encode(msg.record)) == recorded | added, topic
 
 
 def test_every_kind_is_in_the_recorded_sessions() -> None:

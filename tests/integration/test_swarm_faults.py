@@ -1,4 +1,6 @@
-"""Faults of a running swarm: an agent killed, restarted; Ctrl-C; a second swarm."""
+"""Faults of a running swarm, in the default layout of its agents on hosts: a host killed
+(all its agents leave), one hosted agent failing (it alone leaves), an agent restarted on
+a process of its own (it rejoins), Ctrl-C, a second swarm."""
 
 from __future__ import annotations
 
@@ -32,48 +34,83 @@ def _telemetry(path: Path, fid: str) -> list[Telemetry]:
             if kind == "telemetry" and isinstance(r, Telemetry) and r.agent_id == fid]
 
 
+def _left(path: Path, before_tick: int = 799) -> set[str]:
+    """Who left before period ``before_tick`` (at the end, everyone does)."""
+    return {r.agent_id for _t, kind, _s, r in read_session(path).messages
+            if kind == "presence" and isinstance(r, Presence) and not r.alive
+            and r.stamp_ns < before_tick * 10_000_000}
+
+
 def _left_at_ns(log: Path, who: str) -> int:
     m = re.search(rf"{who} left \(liveliness\) at (\d+) ns", log.read_text())
     assert m, f"{log} does not say that {who} left"
     return int(m.group(1))
 
 
-def test_killed_agent_is_noticed_and_dropped(tmp_path: Path) -> None:
+def test_killed_host_is_noticed_and_its_agents_dropped(tmp_path: Path) -> None:
     sw, watch = processes(tmp_path, FIXED, speed=2.0)
+    host = sw.host_of("F4")
+    killed = set(sw.hosts[host])
     with sw:
         attach(sw, watch)
         sw.start()
         assert watch.wait_tick(200)
         killed_ns = time.time_ns()
-        sw.kill("F4")
-        sw.supervise(ignore=["F4"])
+        sw.kill(host)
+        sw.supervise(ignore=[host])
         codes = sw.exit_codes()
-    assert all(codes[n] == 0 for n in codes if n != "F4"), codes
-    # F1 hears F4 in G1: it noticed through liveliness within 100 ms
-    assert _left_at_ns(sw.logs / "F1.log", "F4") - killed_ns < 100_000_000
-    f1 = _telemetry(sw.session, "F1")
-    assert f1[-1].tick == 799  # F1 ran to the end
+    assert all(codes[n] == 0 for n in codes if n != host), codes
+    # the clock noticed through liveliness within 100 ms, and ended the run without them
+    assert _left_at_ns(sw.logs / "clock.log", "F4") - killed_ns < 100_000_000
+    assert killed <= _left(sw.session)  # every agent of the host left, as recorded
     last_f4 = _telemetry(sw.session, "F4")[-1].tick
-    assert 199 <= last_f4 < 799  # killed while period 200 was released
-    assert "F4" in dict(f1[0].weights)
-    assert all("F4" not in dict(t.weights) for t in f1 if t.tick > last_f4 + 1)
-    presence = [r for _t, k, _s, r in read_session(sw.session).messages if k == "presence"]
-    assert any(isinstance(p, Presence) and p.agent_id == "F4" and not p.alive for p in presence)
+    assert 199 <= last_f4 < 799  # killed while period 200 ran
+    if "F1" not in killed:  # a host elsewhere: it goes on without F4
+        f1 = _telemetry(sw.session, "F1")
+        assert f1[-1].tick == 799
+        assert "F4" in dict(f1[0].weights)
+        assert all("F4" not in dict(t.weights) for t in f1 if t.tick > last_f4 + 1)
 
 
-def test_restarted_agent_rejoins(tmp_path: Path) -> None:
-    sw, watch = processes(tmp_path, FIXED, speed=2.0)
+def test_failing_agent_leaves_its_host_alone(tmp_path: Path) -> None:
+    """F4's plant raises at period 200: F4 leaves, as a killed agent does; its host and
+    every other agent go on to the end."""
+    sw, watch = processes(tmp_path, FIXED, speed=2.0, plants={"F4": "faulty:?fail_at=200"})
+    host = sw.host_of("F4")
     with sw:
         attach(sw, watch)
         sw.start()
-        assert watch.wait_tick(150)
-        sw.kill("F4")
-        assert watch.wait_tick(250)
-        sw.restart("F4")
-        sw.supervise()
+        sw.supervise(ignore=[host])
+        assert sw.children[host].proc is not None
+        code = sw.children[host].proc.wait(timeout=30)
         codes = sw.exit_codes()
-    assert all(c == 0 for c in codes.values()), codes
-    assert "joining at period" in (sw.logs / "F4.restarted.log").read_text()
+    assert code == 1  # the host says one of its agents failed
+    assert all(codes[n] == 0 for n in codes if n != host), codes
+    log = (sw.logs / f"{host}.log").read_text()
+    assert "F4: taken out of the run: PlantError: faulty plant: failing at period 200" in log
+    assert _left(sw.session) == {"F4"}
+    assert _telemetry(sw.session, "F4")[-1].tick == 199
+    for fid in ("F1", "F2", "F3"):
+        assert _telemetry(sw.session, fid)[-1].tick == 799
+    f1 = _telemetry(sw.session, "F1")
+    assert "F4" in dict(f1[150].weights)
+    assert all("F4" not in dict(t.weights) for t in f1 if t.tick > 200)
+
+
+def test_restarted_agent_rejoins(tmp_path: Path) -> None:
+    """F4 fails in its host at period 150, and is started again on a process of its own:
+    it says at which period it rejoins, and is heard again."""
+    sw, watch = processes(tmp_path, FIXED, speed=2.0, plants={"F4": "faulty:?fail_at=150"})
+    host = sw.host_of("F4")
+    with sw:
+        attach(sw, watch)
+        sw.start()
+        assert watch.wait_tick(250)
+        sw.spawn("F4-again", ["F4"])
+        sw.supervise(ignore=[host])
+        codes = sw.exit_codes()
+    assert all(c == 0 for n, c in codes.items() if n != host), codes
+    assert "joining at period" in (sw.logs / "F4-again.log").read_text()
     ticks = [t.tick for t in _telemetry(sw.session, "F4")]
     gap = [b for a, b in itertools.pairwise(ticks) if b != a + 1]
     assert len(gap) == 1 and ticks[-1] == 799  # one hole, then to the end
@@ -121,26 +158,36 @@ def test_two_swarms_do_not_interfere(tmp_path: Path) -> None:
                                                              abs=1e-9)
 
 
-def test_killed_agent_is_a_departure_in_the_session_and_the_summary(tmp_path: Path) -> None:
-    sw, watch = processes(tmp_path, FIXED, speed=2.0)
+@pytest.mark.parametrize("hosts", ["per-agent", "3"])
+def test_killed_agent_is_a_departure_in_the_session_and_the_summary(tmp_path: Path,
+                                                                    hosts: str) -> None:
+    """Per agent: F4 alone; three hosts: F4's host, with F2 and F3 (L1 L2 | L3 F1 | F2 F3
+    F4). Every agent of the killed process is a departure; the others run to the end."""
+    sw, watch = processes(tmp_path, FIXED, speed=2.0, hosts=hosts)
+    host = sw.host_of("F4")
+    killed = sorted(sw.hosts[host])
+    assert killed == (["F4"] if hosts == "per-agent" else ["F2", "F3", "F4"])
     with sw:
         attach(sw, watch)
         sw.start()
         assert watch.wait_tick(200)
-        sw.kill("F4")
+        sw.kill(host)
         departed = sw.supervise()  # the others go on to the end
         codes = sw.exit_codes()
-    assert [(d.name, d.code, d.reason) for d in departed] == [("F4", -9, "killed by SIGKILL")]
-    assert all(codes[n] == 0 for n in codes if n != "F4"), codes
+    assert [(d.name, d.code, d.reason) for d in departed] == [(host, -9, "killed by SIGKILL")]
+    assert all(codes[n] == 0 for n in codes if n != host), codes
     s = summarize(sw.session)
-    assert [(d["agent"], d["reason"]) for d in s["left"]] == [("F4", "killed by SIGKILL")]
-    assert 2.0 <= s["left"][0]["t_s"] < 8.0 and s["ticks"] == 800
-    assert "F4 left the run" in s["verdict"]["line"] and not s["verdict"]["ok"]
+    assert sorted((d["agent"], d["reason"]) for d in s["left"]) == [
+        (a, "killed by SIGKILL") for a in killed]
+    assert all(2.0 <= d["t_s"] < 8.0 for d in s["left"]) and s["ticks"] == 800
+    assert all(f"{a} left the run" in s["verdict"]["line"] for a in killed)
+    assert not s["verdict"]["ok"]
 
 
 def test_on_agent_exit_stop_stops_everyone(tmp_path: Path) -> None:
     sc = load_scenario(PAPER, FIXED)
-    sw = SwarmProcesses(sc, str(PAPER), FIXED, tmp_path, "lockstep", 2.0, on_agent_exit="stop")
+    sw = SwarmProcesses(sc, str(PAPER), FIXED, tmp_path, "lockstep", 2.0, on_agent_exit="stop",
+                        hosts="per-agent")
     watch = TickWatch()
     with sw:
         attach(sw, watch)

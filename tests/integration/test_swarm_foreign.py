@@ -20,12 +20,27 @@ from tests.integration.swarmtools import attach, processes
 pytestmark = pytest.mark.slow
 OVERRIDES = ["duration_s=6"]
 KEYS = ["beacon/F1", "beacon/F3", "leader/L5", "leader/L7", "clock", "ack/F2", "telemetry/F4"]
+FOLLOWERS, LEADERS = ("F1", "F2", "F3", "F4"), ("L5", "L6", "L7")
 
 
-def _rejected(log: Path) -> int:
-    m = re.search(r"(\d+) (?:payloads )?rejected$", log.read_text(), re.MULTILINE)
+def _rejected(log: Path, agent: str | None = None) -> int:
+    line = rf"^{agent}: .*" if agent else r".*"
+    m = re.search(line + r" (\d+) (?:payloads )?rejected$", log.read_text(), re.MULTILINE)
     assert m, log.read_text()
     return int(m.group(1))
+
+
+def _listens_to(agent: str) -> set[str]:
+    """The keys an agent's own process subscribes to, lockstep, in the paper's graphs
+    (every follower hears every leader and every other follower in one of them): the
+    clock; a follower its senders' beacons and leader states; both the telemetry (the
+    beacon each period uses, how far it got) and the acks (joins) of those it hears and
+    of those that hear it."""
+    others = set(FOLLOWERS) - {agent}
+    if agent in LEADERS:
+        return {"clock", *(f"telemetry/{f}" for f in FOLLOWERS), *(f"ack/{f}" for f in FOLLOWERS)}
+    return {"clock", *(f"beacon/{f}" for f in others), *(f"leader/{ld}" for ld in LEADERS),
+            *(f"telemetry/{f}" for f in others), *(f"ack/{a}" for a in others | set(LEADERS))}
 
 
 def test_foreign_payloads_are_rejected_and_harmless(tmp_path: Path) -> None:
@@ -44,17 +59,16 @@ def test_foreign_payloads_are_rejected_and_harmless(tmp_path: Path) -> None:
             sw.supervise()  # the foreign session stays open until its payloads are out
         codes = sw.exit_codes()
     assert all(c == 0 for c in codes.values()), codes
-    def heard_by(fid: str) -> int:
-        """A follower subscribes to the clock and to the agents it may hear (here every
-        leader and every other follower), not to its own beacons."""
-        return sum(n for k, n in sent.items()
-                   if k == "clock" or k.startswith("leader/")
-                   or (k.startswith("beacon/") and k != f"beacon/{fid}"))
 
-    for fid in ("F1", "F2", "F3", "F4"):
-        assert _rejected(sw.logs / f"{fid}.log") == heard_by(fid)
-    for lid in ("L5", "L6", "L7"):
-        assert _rejected(sw.logs / f"{lid}.log") == sent["clock"]
+    def heard_by(agent: str) -> int:
+        """What ``agent`` counts: the payloads on its keys, but those of the agents on its
+        own host, whose records it takes in-process (the host does not subscribe to them)."""
+        mates = set(sw.hosts[sw.host_of(agent)])
+        return sum(n for k, n in sent.items()
+                   if k in _listens_to(agent) and k.rsplit("/", 1)[-1] not in mates)
+
+    for agent in (*FOLLOWERS, *LEADERS):
+        assert _rejected(sw.logs / f"{sw.host_of(agent)}.log", agent) == heard_by(agent), agent
     assert _rejected(sw.logs / "clock.log") == sum(n for k, n in sent.items() if k.startswith("ack/"))
     assert _rejected(sw.logs / "recorder.log") == sum(sent.values())
     sets = [a for o in OVERRIDES for a in ("--set", o)]

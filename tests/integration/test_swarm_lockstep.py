@@ -1,4 +1,5 @@
-"""The whole runtime: a lockstep swarm of OS processes over Zenoh equals ``corral sim``."""
+"""The whole runtime: a lockstep swarm of OS processes over Zenoh equals ``corral sim``, in
+every layout of its agents on processes."""
 
 from __future__ import annotations
 
@@ -8,14 +9,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from agent.generate import generated_scenario, to_toml
 from agent.wire import encode
 from corral.cli import main
 from corral.session import read_session
 from tests.conftest import PAPER
 
 
-def _records(path: Path) -> dict[str, list[dict]]:
-    out: dict[str, list[dict]] = {}
+def _records(path: Path) -> dict[str, list[dict]]:  # type: ignore[type-arg]
+    out: dict[str, list[dict]] = {}  # type: ignore[type-arg]
     for topic, kind, _t, rec in read_session(path).messages:
         if kind in ("beacon", "telemetry", "leader", "topology"):
             obj = json.loads(encode(rec))
@@ -23,7 +25,7 @@ def _records(path: Path) -> dict[str, list[dict]]:
     return out
 
 
-def _assert_same(a: dict[str, list[dict]], b: dict[str, list[dict]]) -> None:
+def _assert_same(a: dict[str, list[dict]], b: dict[str, list[dict]]) -> None:  # type: ignore[type-arg]
     assert a.keys() == b.keys()
     for topic in a:
         ra = sorted(a[topic], key=lambda r: (r["tick"], r.get("seq", 0)))
@@ -42,16 +44,35 @@ def _assert_same(a: dict[str, list[dict]], b: dict[str, list[dict]]) -> None:
                     assert vx == vy, (topic, field, vx, vy)
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("overrides", [["duration_s=4"], ["duration_s=3", "trigger.hold=model"]])
-def test_lockstep_swarm_equals_sim(tmp_path: Path, overrides: list[str]) -> None:
-    sets = [a for o in overrides for a in ("--set", o)]
-    assert main(["sim", str(PAPER), *sets, "--out", str(tmp_path / "sim"), "--quiet"]) == 0
-    assert main(["swarm", str(PAPER), *sets, "--out", str(tmp_path / "swarm"), "--quiet"]) == 0
-    sim, swarm = _records(tmp_path / "sim" / "session.mcap"), _records(tmp_path / "swarm" / "session.mcap")
-    _assert_same(sim, swarm)
+def _sim_and_swarm(tmp_path: Path, scenario: Path, sets: list[str], hosts: str) -> None:
+    assert main(["sim", str(scenario), *sets, "--out", str(tmp_path / "sim"), "--quiet"]) == 0
+    assert main(["swarm", str(scenario), *sets, "--hosts", hosts,
+                 "--out", str(tmp_path / "swarm"), "--quiet"]) == 0
+    sim = _records(tmp_path / "sim" / "session.mcap")
+    _assert_same(sim, _records(tmp_path / "swarm" / "session.mcap"))
     s1 = json.loads((tmp_path / "sim" / "summary.json").read_text())
     s2 = json.loads((tmp_path / "swarm" / "summary.json").read_text())
     assert s1["broadcasts"] == s2["broadcasts"]
-    assert s1["topology_switches"] == s2["topology_switches"] > 1  # G1, G2, ... from the clock
+    assert s1["topology_switches"] == s2["topology_switches"] >= 1  # from the clock
     assert s1["containment_error_final"] == pytest.approx(s2["containment_error_final"], abs=1e-9)
+
+
+#: per-agent (the deployment layout), the default, one host for everything, and three hosts
+#: (leaders and followers on different ones, records crossing both ways)
+LAYOUTS = ["per-agent", "auto", "1", "3"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("hosts", LAYOUTS)
+@pytest.mark.parametrize("overrides", [["duration_s=4"], ["duration_s=3", "trigger.hold=model"]])
+def test_lockstep_swarm_equals_sim(tmp_path: Path, overrides: list[str], hosts: str) -> None:
+    _sim_and_swarm(tmp_path, PAPER, [a for o in overrides for a in ("--set", o)], hosts)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("hosts", ["auto", "2"])
+def test_generated_swarm_equals_sim(tmp_path: Path, hosts: str) -> None:
+    """A generated swarm, as ``python -m agent.generate`` writes one (documented)."""
+    path = tmp_path / "g.toml"
+    path.write_text(to_toml(dict(generated_scenario(21, overrides={"duration_s": 1.5}).resolved)))
+    _sim_and_swarm(tmp_path, path, [], hosts)

@@ -1,0 +1,278 @@
+"""An agent host: one OS process running several agents on one bus, each as itself.
+
+``corral agent SCENARIO --id F1 --id F2 ...`` runs one :class:`Host`. Each hosted agent
+keeps its own identity on the bus: it publishes under its own keys
+(``beacon/<id>``, ``leader/<id>``, ``telemetry/<id>``, ``ack/<id>``), holds its own
+liveliness token ``alive/<id>``, says its own hello, join and done, and has its own core
+(a row of the host's :class:`~agent.batch.FollowerBatch`, or a
+:class:`~agent.core.LeaderCore`) and its own plant. What travels on Zenoh is the same as
+with one process per agent, so a subscriber or recorder elsewhere cannot tell the
+difference. The host differs only inside: its agents' periods run together from one loop
+(the followers' cores vectorised), their records go out back to back (Zenoh batches what
+queues up), and a record between two of its agents is handed over in-process -- still
+published for everyone else, but not received back. It subscribes once per key to what
+its agents need from agents elsewhere (:meth:`Host.subscribe`).
+
+An exception in one hosted agent (its plant fails, its input is not finite) takes only
+that agent out (:meth:`Host.leave`): its token goes, as when a process is killed, the
+host's other agents forget it, and the host carries on. Killing the host is all of its
+agents leaving.
+
+:mod:`agent.lockstep` and :mod:`agent.realtime` run a host's periods; :mod:`agent.runtime`
+starts them. Not thread-safe: the thread that runs the host owns it.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+from agent.batch import FollowerBatch, HostPlants
+from agent.bus import Bus, Token
+from agent.core import LeaderCore
+from agent.errors import CorralError
+from agent.inbox import Inbox, RuntimeFault
+from agent.plant import Plant, PlantPort, open_plant
+from agent.scenario import Scenario
+from agent.synthesis import Gains, synthesise_follower
+from agent.wire import Ack, AckPhase, Dims, Record, encode, key
+
+__all__ = ["JOIN_WAIT_S", "LOOKAHEAD", "Host", "RunStats", "receivers_of", "senders_of"]
+
+_log = logging.getLogger("corral.runtime")
+
+#: how long a host that finds a run in progress watches it before it picks its period
+JOIN_WAIT_S = 0.2
+#: how many periods an agent may run ahead of the followers that hear it (lockstep's
+#: window, agent.lockstep): about the most records of one sender an inbox holds
+LOOKAHEAD = 8
+
+
+@dataclass
+class RunStats:
+    """What an agent's run counts (its loop's; read once the run is over)."""
+
+    ticks: int = 0
+    broadcasts: int = 0
+    deadline_misses: int = 0
+    rejected: int = 0
+    failed: str = ""  # why it was taken out, if it was
+
+
+def senders_of(sc: Scenario) -> dict[str, set[str]]:
+    """Every follower's possible senders: the agents it hears in some graph."""
+    out: dict[str, set[str]] = {f: set() for f in sc.follower_ids}
+    for es in sc.topology.graphs.values():
+        for e in es:
+            out[e.receiver].add(e.sender)
+    return out
+
+
+def receivers_of(sc: Scenario) -> dict[str, set[str]]:
+    """Every agent's possible receivers: the followers that hear it in some graph."""
+    out: dict[str, set[str]] = {a: set() for a in (*sc.follower_ids, *sc.leader_ids)}
+    for es in sc.topology.graphs.values():
+        for e in es:
+            out[e.sender].add(e.receiver)
+    return out
+
+
+class Host:
+    """Agents ``ids`` of scenario ``sc`` on ``bus``, run by one loop (see the module
+    docstring). ``plants``: a plant URI per follower (default: the scenario's). ``clock``
+    is ``lockstep`` or ``realtime``; ``speed`` the realtime speed-up, or lockstep's cap.
+
+    Raises :class:`~agent.errors.CorralError` for an id that is no agent of ``sc``, given
+    twice, or a vehicle follower hosted with other agents (a vehicle's periods lock onto
+    its own telemetry: it runs in a process of its own, as on its companion computer).
+    """
+
+    def __init__(self, sc: Scenario, ids: Sequence[str], bus: Bus,
+                 plants: Mapping[str, str] | None = None, clock: str = "lockstep",
+                 speed: float | None = None) -> None:
+        agents = set(sc.follower_ids) | set(sc.leader_ids)
+        for a in ids:
+            if a not in agents:
+                raise CorralError(f"--id {a}: not an agent of {sc.source} (followers "
+                                  f"{', '.join(sc.follower_ids)}; leaders "
+                                  f"{', '.join(sc.leader_ids)})")
+        if len(set(ids)) != len(ids):
+            raise CorralError(f"--id: {', '.join(sorted(a for a in ids if list(ids).count(a) > 1))} "
+                              f"given twice")
+        self.sc, self.bus, self.clock, self.speed = sc, bus, clock, speed
+        self.swarm = sc.swarm
+        hosted = set(ids)
+        self.ids = list(ids)
+        self.followers = [f for f in sc.follower_ids if f in hosted]
+        self.leader_ids = [ld for ld in sc.leader_ids if ld in hosted]
+        self.uris = {f: (plants or {}).get(f) or next(s.plant for s in sc.followers if s.id == f)
+                     for f in self.followers}
+        self.stats = {a: RunStats() for a in self.ids}
+        self.inbox = Inbox(Dims(x=sc.n, eta=sc.n, position=len(sc.position)),
+                           keep=None if clock == "lockstep" else 4)
+        sends, recvs = senders_of(sc), receivers_of(sc)
+        #: what each hosted agent hears and who hears it
+        self.senders = {f: sends[f] for f in self.followers}
+        self.receivers = {a: recvs[a] for a in self.ids}
+        remote = agents - hosted
+        self.remote_senders = {s for f in self.followers for s in sends[f]} & remote
+        self.remote_receivers = {r for a in self.ids for r in recvs[a]} & remote
+        self.out: set[str] = set()  # hosted agents taken out
+        self.tokens: dict[str, Token] = {}
+        self._gains: dict[str, Gains] = {}
+        self._subscribed: set[str] = set()
+        self.batch: FollowerBatch | None = None
+        self.plants: HostPlants | None = None
+        self.leaders: dict[str, LeaderCore] = {}
+
+    # -- set-up ---------------------------------------------------------------------
+
+    @property
+    def gains(self) -> dict[str, Gains]:
+        """The hosted followers' gains (synthesised once; followers with the same plant
+        and gains share the work)."""
+        if not self._gains:
+            specs = {f.id: f for f in self.sc.followers}
+            done: dict[bytes, Gains] = {}
+            for f in self.followers:
+                spec = specs[f]
+                k = spec.A.tobytes() + spec.B.tobytes() + bytes(spec.B.shape) + (
+                    b"" if spec.K1 is None else spec.K1.tobytes())
+                if k not in done:
+                    done[k] = synthesise_follower(spec, self.sc.S)
+                self._gains[f] = done[k]
+        return self._gains
+
+    def open_plants(self) -> dict[str, Plant]:
+        """Every hosted follower's plant, opened (not entered: entering connects)."""
+        specs = {f.id: f for f in self.sc.followers}
+        out = {}
+        for f in self.followers:
+            port = PlantPort(f, self.speed or 1.0, self.emitter(f), self.inbox.peer_vehicles)
+            out[f] = open_plant(self.uris[f], specs[f], self.sc.dt_s, port)
+        return out
+
+    def keys_of(self, agent: str) -> list[str]:
+        """The keys a process of ``agent``'s own would subscribe to (its neighbours')."""
+        sc, lockstep = self.sc, self.clock == "lockstep"
+        out = [key(self.swarm, "clock")]
+        if agent in self.senders:
+            for s in sorted(self.senders[agent]):
+                out.append(key(self.swarm, "leader" if s in sc.leader_ids else "beacon", s))
+        if lockstep:  # the beacon each period uses, joins and progress (telemetry, ack)
+            near = sorted((self.senders.get(agent, set()) - set(sc.leader_ids))
+                          | self.receivers[agent])
+            out += [key(self.swarm, "telemetry", a) for a in near]
+            out += [key(self.swarm, "ack", a) for a in sorted(self.senders.get(agent, set())
+                                                              | self.receivers[agent])]
+        return out
+
+    def subscribe(self) -> None:
+        """Subscribe once per key to what the hosted agents need from agents elsewhere,
+        watch liveliness, and declare each hosted agent's token."""
+        hosted = set(self.ids) - self.out
+        wanted = {k for a in self.ids for k in self.keys_of(a)}
+        for k in sorted(wanted):
+            owner = k.rsplit("/", 1)[-1]
+            if owner in hosted or k in self._subscribed:
+                continue
+            self.bus.subscribe(k, self.inbox.subscriber(k))
+            self._subscribed.add(k)
+        if not self.tokens:
+            self.bus.watch_alive(f"corral/{self.swarm}/alive/*", self.inbox.on_alive)
+            for a in self.ids:
+                self.tokens[a] = self.bus.declare_alive(key(self.swarm, "alive", a))
+
+    def emitter(self, agent: str) -> Callable[[Record], None]:
+        def emit(rec: Record) -> None:
+            self.bus.publish(key(self.swarm, rec.kind, agent), encode(rec))
+
+        return emit
+
+    def publish(self, agent: str, rec: Record) -> bool:
+        """Publish ``rec`` under ``agent``'s key; False (and ``agent`` taken out) if it
+        does not encode (a non-finite value)."""
+        try:
+            payload = encode(rec)
+        except (ValueError, TypeError) as exc:
+            self.leave(agent, exc)
+            return False
+        self.bus.publish(key(self.swarm, rec.kind, agent), payload)
+        return True
+
+    def say(self, phase: AckPhase, tick: int = 0) -> None:
+        """Every active hosted agent's ``phase`` ack (hello, join, done)."""
+        for a in self.active:
+            st = self.stats[a]
+            seq = self.batch.seq_of(a) if self.batch is not None and a in self.batch.row else 0
+            self.bus.publish(key(self.swarm, "ack", a), encode(
+                Ack(a, tick if phase != "done" else st.ticks, seq, phase, 0,
+                    st.deadline_misses)))
+
+    @property
+    def active(self) -> list[str]:
+        return [a for a in self.ids if a not in self.out]
+
+    # -- joining ----------------------------------------------------------------------
+
+    def join(self, hello_timeout_s: float = 120.0) -> int | None:
+        """Say hello (every hosted agent) until the clock speaks, or a run is found in
+        progress; the period to run from: 0 at the clock's start, the period picked to
+        join a run in progress (announced with a join ack), or None if the clock said
+        stop. A run is in progress when records from neighbours keep coming for
+        :data:`JOIN_WAIT_S` with no word from the clock (they never come before its
+        start)."""
+        inbox = self.inbox
+        deadline = time.monotonic() + hello_timeout_s
+        flowing_since: float | None = None
+        while True:
+            self.say("hello")
+            with inbox.cond:
+                inbox.cond.wait_for(lambda: bool(inbox.clock), 0.2 if flowing_since is None
+                                    else max(0.0, flowing_since + JOIN_WAIT_S - time.monotonic()))
+                while inbox.clock:
+                    msg = inbox.clock.popleft()
+                    if msg.phase == "stop":
+                        return None
+                    if msg.phase == "start":
+                        inbox.clock.appendleft(msg)  # the loop reads the start (epoch)
+                        return 0
+                heard = max([*inbox.progress.values(), *(max(per) for per in
+                                                         inbox.leaders.values() if per)],
+                            default=None)
+            now = time.monotonic()
+            if heard is not None and self.clock == "lockstep":
+                if flowing_since is None:
+                    flowing_since = now
+                elif now - flowing_since >= JOIN_WAIT_S:
+                    start = min(heard + 2 + LOOKAHEAD, self.sc.ticks)
+                    _log.warning("%s: joining at period %d", ", ".join(self.active), start)
+                    self.say("join", start)
+                    return start
+            if now > deadline:
+                raise RuntimeFault(f"{', '.join(self.ids)}: no clock appeared in "
+                                   f"{hello_timeout_s:g} s")
+
+    # -- leaving ----------------------------------------------------------------------
+
+    def leave(self, agent: str, exc: BaseException) -> None:
+        """Take hosted ``agent`` out: it raised ``exc``. Its token goes (its neighbours
+        drop it, as a killed agent), the host's other agents forget it, and from now on
+        the host hears it as any agent elsewhere (a restarted one may come back)."""
+        if agent in self.out:
+            return
+        self.out.add(agent)
+        self.stats[agent].failed = f"{type(exc).__name__}: {exc}"
+        _log.error("%s: taken out of the run: %s: %s", agent, type(exc).__name__, exc)
+        token = self.tokens.get(agent)
+        if token is not None:
+            token.close()
+        if self.batch is not None and agent in self.batch.row:
+            self.batch.drop(agent)
+        if self.plants is not None and agent in self.plants.ids:
+            self.plants.drop(agent)
+        self.leaders.pop(agent, None)
+        self.subscribe()  # its keys are someone else's now
+
