@@ -169,18 +169,24 @@ class ZenohBus:
         return self._closed
 
     def publish(self, key: str, payload: bytes) -> None:
-        with self._lock:
-            self._check_open()
-            publisher = self._publishers.get(key)
-            if publisher is None:  # a key is validated once, when first published on
-                validate_key_expr(key, concrete=True)
-                publisher = self._zcall(
-                    "declare a publisher on", key,
-                    lambda: self._session.declare_publisher(
-                        key, express=False, congestion_control=zenoh.CongestionControl.BLOCK,
-                        reliability=zenoh.Reliability.RELIABLE))
-                self._publishers[key] = publisher
-        self._zcall("publish on", key, lambda: publisher.put(payload))
+        publisher = self._publishers.get(key)  # the hot path takes no lock (a dict read)
+        if publisher is None or self._closed:
+            with self._lock:
+                self._check_open()
+                publisher = self._publishers.get(key)
+                if publisher is None:  # a key is validated once, when first published on
+                    validate_key_expr(key, concrete=True)
+                    publisher = self._zcall(
+                        "declare a publisher on", key,
+                        lambda: self._session.declare_publisher(
+                            key, express=False,
+                            congestion_control=zenoh.CongestionControl.BLOCK,
+                            reliability=zenoh.Reliability.RELIABLE))
+                    self._publishers[key] = publisher
+        try:
+            publisher.put(payload)
+        except zenoh.ZError as exc:
+            raise BusError(f"cannot publish on {key!r}: {_zerror(exc)}") from None
 
     def subscribe(self, key_expr: str, on_message: OnMessage) -> Subscription:
         validate_key_expr(key_expr)

@@ -106,6 +106,12 @@ class FollowerBatch:
         self.edges = {g: self._edge_set(g) for g in sc.topology.graphs}
         self.range_on = np.zeros(len(self.edges[sc.topology.graph].src), dtype=bool)
         self._version = 0  # of which senders are heard and which followers active
+        self._inactive = False  # some follower taken out
+        self._lticks: dict[int, int] = {}  # known leader rows -> their state's period
+        lo = int(self.pos[0]) if len(self.pos) else 0
+        contiguous = self.pos.tolist() == list(range(lo, lo + len(self.pos)))
+        #: the position columns of x, as a slice where they are consecutive (a view)
+        self._pos: slice | Idx = slice(lo, lo + len(self.pos)) if contiguous else self.pos
         self._cache: dict[str, _Used] = {}
         self._last: tuple[int, Arr, Arr, Arr, str, _Used, Arr] | None = None
 
@@ -161,7 +167,7 @@ class FollowerBatch:
         if r is None:
             return
         self.SH[r], self.SP[r] = s.v, s.position
-        self.ltick[r] = s.tick
+        self.ltick[r] = self._lticks[r] = s.tick
         if not self.known[r]:
             self.known[r] = True
             self._version += 1
@@ -179,11 +185,13 @@ class FollowerBatch:
                 self.known[r] = False
                 self._version += 1
             self.sseq[r] = 0
+            self._lticks.pop(r, None)
 
     def drop(self, fid: str) -> None:
         """Take hosted follower ``fid`` out (it raised): no more periods, and the others
         forget it, as they would an agent that left."""
         self.active[self.row[fid]] = False
+        self._inactive = True
         self._version += 1
         self.forget(fid)
 
@@ -193,10 +201,12 @@ class FollowerBatch:
         """Period k, step 2: the beacons of the followers whose trigger fires at ``t_k``
         (x: (p, n), every row's state at ``t_k``; ``skip``: followers not checked, whose
         state could not be read); hosted followers hear them at once."""
-        err = np.linalg.norm(self.hat - self.eta, axis=1)
-        reasons = trig.decide(k - self.start_tick, err, np.linalg.norm(self.z_held, axis=1),
-                              k - self.tb, self.sc.trigger, self.silence)
-        fire = (reasons != trig.NONE) & self.active
+        err = _norms(self.hat - self.eta)
+        reasons = trig.decide(k - self.start_tick, err, _norms(self.z_held), k - self.tb,
+                              self.sc.trigger, self.silence)
+        fire = reasons != trig.NONE
+        if self._inactive:
+            fire &= self.active
         for f in skip:
             fire[self.row[f]] = False
         if not fire.any():
@@ -223,11 +233,11 @@ class FollowerBatch:
     def _leader_hats(self, k: int) -> Arr:
         """The sender table's hats at ``t_k``: a leader's state older than period k
         (realtime: late) is propagated like a beacon."""
-        lag = np.flatnonzero(self.is_leader & self.known & (self.ltick < k))
-        if not len(lag):
+        lag = [r for r, t in self._lticks.items() if t < k]
+        if not lag:
             return self.SH
         SH = self.SH.copy()
-        for r in lag.tolist():
+        for r in lag:
             v = SH[r][None]
             for _ in range(k - int(self.ltick[r])):
                 v = predict(v, self.obs, self.sc.trigger.hold)
@@ -240,7 +250,7 @@ class FollowerBatch:
         ``m[i]`` entries). :meth:`telemetry` then gives the period's records."""
         sc = self.sc
         x = np.array(x, dtype=np.float64)  # a copy: the record is built later
-        own_pos = x[:, self.pos]
+        own_pos = x[:, self._pos]
         SH = self._leader_hats(k)
         if sc.topology.switching == "range":
             gname = f"{sc.topology.graph}@range"
@@ -297,6 +307,13 @@ class FollowerBatch:
         return out
 
 
+def _norms(a: Arr) -> Arr:
+    """Row norms, as ``np.linalg.norm(a, axis=1)`` computes them (the same bits) without
+    its per-call overhead."""
+    out: Arr = np.sqrt(np.add.reduce(a * a, axis=1))
+    return out
+
+
 class _Used:
     """The edges a period uses (their senders heard, their receivers active), in declared
     order, and grouped by receiver for the records: receiver i's are ``perm[lo[i]:hi[i]]``
@@ -336,13 +353,17 @@ class HostPlants:
         self._lin: Idx = np.array(self.linear, dtype=np.int64)
         self.x: Arr = np.zeros((p, n))
         self.active = np.ones(p, dtype=bool)
+        self._simple = not self.other  # every plant linear, every follower active
 
     def drop(self, fid: str) -> None:
         self.active[self.ids.index(fid)] = False
+        self._simple = False
 
     def state(self) -> tuple[Arr, dict[str, Exception]]:
         """Every follower's state at the current period start (p, n), and the errors."""
         failed: dict[str, Exception] = {}
+        if self._simple and np.isfinite(self.xl).all():
+            return self.xl, failed
         if len(self._lin):
             self.x[self._lin] = self.xl
             bad = ~np.all(np.isfinite(self.xl), axis=1)
@@ -363,6 +384,10 @@ class HostPlants:
         """Hold each active follower's input (its first ``m[i]`` entries of row i) over
         the period; the errors (a non-finite input is not applied)."""
         failed: dict[str, Exception] = {}
+        if self._simple and np.isfinite(u).all():
+            self.xl = np.einsum("pij,pj->pi", self.Ad, self.xl) + np.einsum(
+                "pij,pj->pi", self.Bd, u[:, :self.Bd.shape[2]])
+            return failed
         ok = self.active.copy()
         for i in np.flatnonzero(~np.all(np.isfinite(u), axis=1) & self.active).tolist():
             try:

@@ -123,6 +123,7 @@ class Host:
         self.tokens: dict[str, Token] = {}
         self._gains: dict[str, Gains] = {}
         self._subscribed: set[str] = set()
+        self._keys: dict[tuple[str, str], str] = {}
         self.batch: FollowerBatch | None = None
         self.plants: HostPlants | None = None
         self.leaders: dict[str, LeaderCore] = {}
@@ -199,7 +200,10 @@ class Host:
         except (ValueError, TypeError) as exc:
             self.leave(agent, exc)
             return False
-        self.bus.publish(key(self.swarm, rec.kind, agent), payload)
+        k = self._keys.get((rec.kind, agent))
+        if k is None:
+            k = self._keys[(rec.kind, agent)] = key(self.swarm, rec.kind, agent)
+        self.bus.publish(k, payload)
         return True
 
     def say(self, phase: AckPhase, tick: int = 0) -> None:

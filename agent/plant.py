@@ -30,9 +30,10 @@ none of it.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from importlib.metadata import entry_points
+from importlib.metadata import EntryPoint, entry_points
 from types import TracebackType
 from typing import Protocol, Self, runtime_checkable
 
@@ -224,12 +225,19 @@ def open_linear(uri: str, spec: FollowerSpec, dt_s: float, port: PlantPort) -> P
 
 def plant_schemes() -> dict[str, str]:
     """Every installed plant scheme -> its opener's ``module:function`` (entry points)."""
-    return {ep.name: ep.value for ep in entry_points(group=PLANT_GROUP)}
+    return {ep.name: ep.value for ep in _installed()}
+
+
+@functools.lru_cache(maxsize=1)
+def _installed() -> tuple[EntryPoint, ...]:
+    """The group's entry points, read once per process (reading every distribution's
+    metadata takes tens of milliseconds; a host opens a plant per follower)."""
+    return tuple(entry_points(group=PLANT_GROUP))
 
 
 def _opener(uri: str) -> Opener:
     scheme = scheme_of(uri)
-    found = [ep for ep in entry_points(group=PLANT_GROUP) if ep.name == scheme]
+    found = [ep for ep in _installed() if ep.name == scheme]
     if not found:
         raise PlantError(f"plant {uri!r}: unknown scheme (known: "
                          f"{', '.join(sorted(plant_schemes()))})")

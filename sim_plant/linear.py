@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
@@ -13,7 +15,19 @@ Arr = NDArray[np.float64]
 
 def zoh_discretise(A: Arr, B: Arr, dt_s: float) -> tuple[Arr, Arr]:
     """``(Ad, Bd)`` with ``x(t + dt) = Ad x(t) + Bd u`` for u held over the period,
-    from one matrix exponential of ``[[A, B], [0, 0]] dt``. A (n, n), B (n, m)."""
+    from one matrix exponential of ``[[A, B], [0, 0]] dt``. A (n, n), B (n, m).
+    Fresh arrays each call; the exponential is computed once per distinct plant (a host
+    of a thousand followers of a few models opens a thousand plants)."""
+    A, B = np.asarray(A, dtype=np.float64), np.asarray(B, dtype=np.float64)
+    Ad, Bd = _zoh(A.tobytes(), A.shape, B.tobytes(), B.shape, float(dt_s))
+    return Ad.copy(), Bd.copy()
+
+
+@functools.lru_cache(maxsize=256)
+def _zoh(a: bytes, a_shape: tuple[int, ...], b: bytes, b_shape: tuple[int, ...],
+         dt_s: float) -> tuple[Arr, Arr]:
+    A = np.frombuffer(a).reshape(a_shape)
+    B = np.frombuffer(b).reshape(b_shape)
     n, m = B.shape
     aug = np.zeros((n + m, n + m))
     aug[:n, :n] = A
