@@ -6,14 +6,16 @@ on two cores; ``--quick``: about a minute). Sections:
 * costs -- what one wake-up and one Zenoh message cost on this machine (the floor);
 * latency -- beacon one-way latency, raw zenoh-python against Corral's bus, peer to peer
   and through ``corral router``;
-* realtime_capacity -- agent processes at 100 Hz: deadline misses, CPU and memory per
-  agent, beside a bare 100 Hz sleep loop (the machine's own misses);
+* realtime_capacity -- generated swarms on the wall clock (64 agents at 100 Hz, 256 at
+  20 Hz): deadline misses beside a bare sleep loop's (the machine's own misses), CPU and
+  memory per host and per hosted agent;
 * engine -- ``corral sim``'s engine, agent-steps per second, 10 to 10,000 followers;
 * paper -- the paper scenario across triggers, hold models, coupling laws and switching:
   broadcasts, containment error, settle times, IAE;
-* lockstep -- the paper scenario as a 7-process lockstep swarm against ``corral sim``,
-  and generated swarms of 8 to 64 agent processes;
-* realtime -- the paper scenario as a realtime swarm;
+* lockstep -- lockstep swarms as ``corral swarm`` runs them: the paper's 7 agents, 64 and
+  1,000 generated ones, in the default layout, one process per agent (the baseline) and
+  two hosts, start-up apart; ``--baseline DIR`` runs earlier code's beside them;
+* realtime -- the paper scenario as a realtime swarm, default layout and per agent;
 * mavlink -- vehicles through the bridge at 50 Hz (``bench/bench_mavlink.py``);
 * sessions -- recorder throughput, replay and ``--verify`` speed
   (``bench/bench_sessions.py``);
@@ -30,7 +32,6 @@ wall time is printed and kept in results.json.
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import platform
 import statistics
@@ -107,65 +108,6 @@ def bench_paper_matrix(quick: bool) -> list[dict[str, Any]]:
     return rows
 
 
-def _clock_run(out: Path) -> tuple[int, float]:
-    """Periods and seconds of the run proper, as the clock logged them (start-up and the
-    wait for hellos excluded)."""
-    line = next(ln for ln in (out / "logs" / "clock.log").read_text().splitlines()
-                if ln.startswith("clock:"))
-    words = line.split()
-    return int(words[1]), float(words[4])
-
-
-@functools.cache
-def _short_run() -> dict[str, Any]:
-    """A 20-period paper swarm, run once per bench: the CPU of start-up, hello and stop."""
-    return _swarm_run(PAPER, ["duration_s=0.2"])
-
-
-def _agent_startup_cpu() -> float:
-    """CPU seconds an agent process spends on start-up, synthesis and joining (the median
-    agent of :func:`_short_run`); taken off each agent's CPU to get its CPU while running."""
-    return float(_short_run()["agent_cpu_s_median"])
-
-
-def _swarm_run(path: Path, overrides: list[str], clock: str = "lockstep",
-               startup_cpu_s: float = 0.0) -> dict[str, Any]:
-    """One ``corral swarm`` run with its processes' CPU and memory (and, realtime, the
-    session's deadline misses)."""
-    from agent.scenario import load_scenario
-    from bench._procs import ProcSampler
-    from corral.summary import summarize
-    from corral.swarm import run_swarm
-
-    sc = load_scenario(path, overrides)
-    with tempfile.TemporaryDirectory() as d:
-        out = Path(d) / "out"
-        bare = _BareLoop() if clock == "realtime" else None
-        try:
-            with ProcSampler(str(out)) as procs:
-                t0 = time.perf_counter()
-                res = run_swarm(sc, str(path), overrides, out, clock=clock)
-                wall = time.perf_counter() - t0
-        finally:
-            beside = bare.stop() if bare is not None else None
-        ticks, run_s = _clock_run(out)
-        row: dict[str, Any] = {"ticks": ticks, "run_s": run_s, "wall_incl_startup_s": wall}
-        if clock == "lockstep":
-            row["ticks_per_s"] = ticks / run_s
-            row["x_realtime"] = row["ticks_per_s"] * sc.dt_s
-        else:
-            s = summarize(res.session)
-            periods = s["ticks"] * len(sc.followers)
-            misses = sum(s["deadline_misses"].values())
-            assert beside is not None
-            row |= {"follower_periods": periods, "deadline_misses": misses,
-                    "miss_rate": misses / max(1, periods),
-                    "bare_loop_miss_rate": beside["miss_rate"],
-                    "containment_error_final": s["containment_error_final"]}
-        row |= procs.summary(run_s, startup_cpu_s)
-    return row
-
-
 def _spread(rows: list[dict[str, Any]], key: str) -> dict[str, float]:
     values = [r[key] for r in rows]
     return {key: statistics.median(values), f"{key}_min": min(values), f"{key}_max": max(values)}
@@ -186,48 +128,74 @@ def _recorded_sim() -> None:
         Engine(sc, synthesise(sc)).run(sink=w.write)
 
 
-def bench_lockstep(quick: bool) -> list[dict[str, Any]]:
-    """The paper scenario as a 7-process lockstep swarm beside ``corral sim`` of it; then
-    generated scenarios of 8, 16, 32 and 64 agent processes (3 leaders + followers)."""
+def _generated(d: str, followers: int, overrides: dict[str, Any]) -> Path:
+    """A generated scenario (3 leaders and ``followers``) written where ``corral swarm``
+    reads it, as ``python -m agent.generate`` writes one."""
     from agent.generate import generated_scenario, to_toml
+
+    path = Path(d) / f"gen{followers + 3}.toml"
+    path.write_text(to_toml(dict(generated_scenario(followers, overrides=overrides).resolved)))
+    return path
+
+
+def _row(figure: str, target: str, runs: list[dict[str, Any]], key: str = "x_realtime",
+         **extra: Any) -> dict[str, Any]:
+    """A table row: the median (min, max) of ``key`` over ``runs``, the first run's other
+    figures."""
+    return {"figure": figure, "target": target, "repeats": len(runs), **_spread(runs, key),
+            **{k: v for k, v in runs[0].items() if k != key}, **extra}
+
+
+def bench_lockstep(quick: bool, baseline: Path | None = None) -> list[dict[str, Any]]:
+    """Lockstep swarms, as ``corral swarm`` runs them: the paper's 7 agents in the default
+    layout, one process per agent (today's deployment layout, the baseline) and two hosts
+    (one per core); generated swarms of 64 and 1,000 agents likewise; with ``baseline``
+    (a checkout of earlier code), its one-process-per-agent runs in the same bench run.
+    ``corral sim`` of the paper beside them."""
+    from bench._swarm import swarm_run
 
     rows = []
     sim_x = 15.0 / _timed(_recorded_sim, 1 if quick else 3)[0]
-    short, startup = _short_run(), _agent_startup_cpu()  # taken off the runs below
-    runs = [_swarm_run(PAPER, [], startup_cpu_s=startup) for _ in range(1 if quick else 3)]
-    cpu_tick_ms = statistics.median(
-        1e3 * (r["cpu_s_total"] - short["cpu_s_total"]) / (r["ticks"] - short["ticks"]) for r in runs)
-    rows.append({"scenario": "paper", "agents": 7, "repeats": len(runs),
-                 "cpu_ms_per_period": cpu_tick_ms,
-                 **_spread(runs, "x_realtime"), "ticks_per_s": statistics.median(
-                     r["ticks_per_s"] for r in runs),
-                 "corral_sim_x_realtime": sim_x,
-                 "ratio_to_sim": statistics.median(r["x_realtime"] for r in runs) / sim_x,
-                 **{k: runs[0][k] for k in ("agent_cpu_pct_median", "agent_rss_mib_median")}})
-    family = (8,) if quick else (8, 16, 32, 64)
-    duration = 1.0 if quick else 3.0
-    for agents in family:
-        with tempfile.TemporaryDirectory() as d:
-            path = Path(d) / f"gen{agents}.toml"
-            sc = generated_scenario(agents - 3, overrides={"duration_s": duration})
-            path.write_text(to_toml(dict(sc.resolved)))
-            repeats = 1 if quick or agents >= 64 else (3 if agents <= 16 else 2)
-            runs = [_swarm_run(path, [], startup_cpu_s=startup) for _ in range(repeats)]
-        rows.append({"scenario": f"generated-{agents - 3}", "agents": agents, "repeats": repeats,
-                     **_spread(runs, "x_realtime"), "ticks_per_s": statistics.median(
-                         r["ticks_per_s"] for r in runs),
-                     "cpu_ms_per_period": None, "corral_sim_x_realtime": None,
-                     "ratio_to_sim": None,
-                     **{k: runs[0][k] for k in ("agent_cpu_pct_median", "agent_rss_mib_median")}})
+    rep = 1 if quick else 3
+    paper = [swarm_run(PAPER) for _ in range(rep)]
+    rows.append(_row("paper, 7 agents, default layout", ">= 50x", paper,
+                     corral_sim_x_realtime=sim_x))
+    rows.append(_row("paper, 7 agents, --hosts per-agent", ">= 8x",
+                     [swarm_run(PAPER, hosts="per-agent") for _ in range(rep)]))
+    rows.append(_row("paper, 7 agents, --hosts 2", "(layouts)", [swarm_run(PAPER, hosts="2")]))
+    if baseline is not None:
+        rows.append(_row("paper, 7 agents, baseline code (per agent)", "(baseline)",
+                         [swarm_run(PAPER, hosts="per-agent", code=baseline)
+                          for _ in range(rep)]))
+    with tempfile.TemporaryDirectory() as d:
+        g64 = _generated(d, 61, {"duration_s": 1.0 if quick else 3.0})
+        rows.append(_row("generated 64 agents, default layout", ">= 10x; start-up <= 5 s",
+                         [swarm_run(g64) for _ in range(1 if quick else 2)]))
+        if not quick:
+            rows.append(_row("generated 64 agents, --hosts 2", "(layouts)",
+                             [swarm_run(g64, hosts="2")]))
+            rows.append(_row("generated 64 agents, --hosts per-agent", "(baseline)",
+                             [swarm_run(g64, hosts="per-agent")]))
+            if baseline is not None:
+                rows.append(_row("generated 64 agents, baseline code (per agent)", "(baseline)",
+                                 [swarm_run(g64, hosts="per-agent", code=baseline)]))
+        g1000 = _generated(d, 997, {"duration_s": 0.5 if quick else 2.0})
+        rows.append(_row("generated 1,000 agents, default layout", ">= 0.5x", [swarm_run(g1000)]))
+        if not quick:
+            rows.append(_row("generated 1,000 agents, --hosts 2", "(layouts)",
+                             [swarm_run(g1000, hosts="2")]))
     return rows
 
 
-def bench_realtime(quick: bool) -> list[dict[str, Any]]:
-    """The paper scenario (fixed graph) as a realtime swarm at 100 Hz."""
-    duration = 3.0 if quick else 15.0
-    row = _swarm_run(PAPER, ["topology.switching=fixed", f"duration_s={duration}"],
-                     clock="realtime", startup_cpu_s=_agent_startup_cpu())
-    return [{"agents": 7, "rate_hz": 100, **row}]
+def bench_realtime(quick: bool, baseline: Path | None = None) -> list[dict[str, Any]]:
+    """The paper scenario (fixed graph) as a realtime swarm at 100 Hz, default layout and
+    one process per agent, a bare sleep loop beside each."""
+    from bench._swarm import swarm_run
+
+    sets = ["topology.switching=fixed", f"duration_s={3.0 if quick else 15.0}"]
+    return [_row(f"paper, 7 agents, 100 Hz, {hosts}", "misses <= bare loop + 0.5 points",
+                 [swarm_run(PAPER, sets, clock="realtime", hosts=hosts, bare_loop_hz=100)],
+                 key="miss_rate") for hosts in ("auto", "per-agent")]
 
 
 def bench_latency(quick: bool) -> list[dict[str, Any]]:
@@ -236,66 +204,26 @@ def bench_latency(quick: bool) -> list[dict[str, Any]]:
     return run(1000, 1) if quick else run(3000, 3)
 
 
-_BARE_LOOP = """
-import sys, time
-from agent.realtime import sleep_until
-period, n = 10_000_000, int(sys.argv[1])
-epoch = time.time_ns() + 100_000_000
-for k in range(n):
-    sleep_until(epoch + k * period)
-    print(time.time_ns() - (epoch + k * period), flush=True)
-"""
+def bench_realtime_capacity(quick: bool, baseline: Path | None = None) -> list[dict[str, Any]]:
+    """Generated swarms on the wall clock: 64 agents at 100 Hz (default layout, and one
+    process per agent, the baseline) and 256 at 20 Hz, each with a bare sleep loop at
+    the same rate beside it (the machine's own misses in the same seconds); each host's
+    CPU and memory, and memory per hosted agent."""
+    from bench._swarm import bare_loop, swarm_run
 
-
-def _lateness(late_ns: list[int]) -> dict[str, Any]:
-    from bench._procs import pct
-
-    late = sorted(late_ns)
-    misses = sum(1 for x in late if x > 10_000_000)
-    return {"periods": len(late), "misses": misses, "miss_rate": misses / max(1, len(late)),
-            "late_p99_ms": pct(late, 0.99) / 1e6 if late else None}
-
-
-class _BareLoop:
-    """The machine's own floor, beside a run: a process that only sleeps to each 100 Hz
-    period (as an agent does) and notes how late it woke. A wake-up more than a period
-    late is a deadline miss no agent could have avoided."""
-
-    def __init__(self, max_s: float = 300.0) -> None:
-        import subprocess
-
-        self.proc = subprocess.Popen([sys.executable, "-c", _BARE_LOOP, str(round(max_s * 100))],
-                                     stdout=subprocess.PIPE, text=True, cwd=ROOT)
-
-    def stop(self) -> dict[str, Any]:
-        self.proc.terminate()
-        out, _ = self.proc.communicate(timeout=30)
-        return _lateness([int(x) for x in out.split("\n")[:-1]])  # whole lines only
-
-
-def _bare_loop(seconds: float) -> dict[str, Any]:
-    loop = _BareLoop(seconds)
-    loop.proc.wait(timeout=seconds + 30)
-    f = loop.stop()
-    return {"agents": 0, "rate_hz": 100, "follower_periods": f["periods"],
-            "deadline_misses": f["misses"], "miss_rate": f["miss_rate"],
-            "late_p99_ms": f["late_p99_ms"]}
-
-
-def bench_realtime_capacity(quick: bool) -> list[dict[str, Any]]:
-    """Agent processes (followers of a generated scenario, plus 3 leaders) at 100 Hz, with
-    each agent's CPU while running (its start-up taken off) and peak memory."""
-    from agent.generate import generated_scenario, to_toml
-
-    rows = [_bare_loop(3.0 if quick else 10.0)]
-    startup = _agent_startup_cpu()
-    for agents in (8,) if quick else (8, 12, 16, 24, 32, 64):
-        with tempfile.TemporaryDirectory() as d:
-            path = Path(d) / "gen.toml"
-            sc = generated_scenario(agents - 3, overrides={"duration_s": 3.0 if quick else 5.0})
-            path.write_text(to_toml(dict(sc.resolved)))
-            row = _swarm_run(path, [], clock="realtime", startup_cpu_s=startup)
-        rows.append({"agents": agents, "rate_hz": 100, **row})
+    rows = [{"figure": "bare sleep loop alone, 100 Hz", "target": "(the floor)",
+             **bare_loop(3.0 if quick else 10.0)}]
+    with tempfile.TemporaryDirectory() as d:
+        g64 = _generated(d, 61, {"duration_s": 3.0 if quick else 5.0})
+        for hosts in ("auto",) if quick else ("auto", "per-agent"):
+            rows.append(_row(f"64 agents, 100 Hz, {hosts}", "misses <= bare loop + 0.5 points"
+                             if hosts == "auto" else "(baseline)",
+                             [swarm_run(g64, clock="realtime", hosts=hosts, bare_loop_hz=100)],
+                             key="miss_rate"))
+        g256 = _generated(d, 253, {"duration_s": 5.0 if quick else 10.0, "dt_s": 0.05})
+        rows.append(_row("256 agents, 20 Hz, auto", "misses <= bare loop + 0.5 points; "
+                         "<= 15 MiB RSS per hosted agent",
+                         [swarm_run(g256, clock="realtime", bare_loop_hz=20)], key="miss_rate"))
     return rows
 
 
@@ -329,7 +257,9 @@ def bench_sweep(quick: bool) -> list[dict[str, Any]]:
     return run(quick)
 
 
-SECTIONS: dict[str, Callable[[bool], list[dict[str, Any]]]] = {
+#: the sections that can run a baseline of earlier code (``--baseline DIR``) beside theirs
+_WITH_BASELINE = ("lockstep", "realtime", "realtime_capacity")
+SECTIONS: dict[str, Callable[..., list[dict[str, Any]]]] = {
     "costs": bench_costs,
     "latency": bench_latency,
     "realtime_capacity": bench_realtime_capacity,
@@ -344,10 +274,16 @@ SECTIONS: dict[str, Callable[[bool], list[dict[str, Any]]]] = {
 }
 
 #: the columns printed where a section's rows carry more (all of them go to results.json)
-_RT = ("agents", "rate_hz", "follower_periods", "deadline_misses", "miss_rate",
-       "bare_loop_miss_rate", "late_p99_ms",
-       "agent_cpu_pct_median", "agent_cpu_pct_max", "agent_rss_mib_median", "wall_incl_startup_s")
+_RT = ("figure", "target", "processes", "follower_periods", "deadline_misses", "miss_rate",
+       "bare_loop_miss_rate", "bare_late_p99_ms", "late_p99_ms", "misses", "periods",
+       "host_cpu_pct_median", "host_cpu_pct_max", "host_rss_mib_max", "rss_mib_per_agent",
+       "recorder_cpu_s", "startup_s")
 COLUMNS: dict[str, tuple[str, ...]] = {
+    "lockstep": ("figure", "target", "repeats", "processes", "x_realtime", "x_realtime_min",
+                 "x_realtime_max", "ticks_per_s", "run_s", "startup_s", "hello_wait_s",
+                 "host_cpu_pct_median", "host_cpu_pct_max", "rss_mib_per_agent",
+                 "host_rss_mib_max", "recorder_cpu_s", "launcher_cpu_s",
+                 "corral_sim_x_realtime"),
     "realtime": (*_RT, "containment_error_final"),
     "realtime_capacity": _RT,
     "mavlink": ("vehicles", "host", "loop", "telemetry_hz_min", "setpoint_hz_min", "miss_rate",
@@ -384,6 +320,10 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"any of: {' '.join(SECTIONS)} (default: all)")
     ap.add_argument("--quick", action="store_true", help="smaller and fewer runs (about a minute)")
     ap.add_argument("--out", default=str(ROOT / "bench" / "results.json"))
+    ap.add_argument("--baseline", type=Path, metavar="DIR",
+                    help="a checkout of earlier code (git worktree add DIR COMMIT) whose "
+                         "swarms run beside this code's in the lockstep and realtime "
+                         "sections, with this venv")
     args = ap.parse_args(argv)
     unknown = [name for name in args.sections if name not in SECTIONS]
     if unknown:
@@ -391,11 +331,13 @@ def main(argv: list[str] | None = None) -> int:
     results: dict[str, Any] = {"machine": {"python": sys.version.split()[0],
                                            "platform": platform.platform(),
                                            "cpus": __import__("os").cpu_count()},
-                               "quick": args.quick}
+                               "quick": args.quick,
+                               "baseline": str(args.baseline) if args.baseline else None}
     took: dict[str, float] = {}
     for name in args.sections or list(SECTIONS):
         t0 = time.perf_counter()
-        rows = SECTIONS[name](args.quick)
+        rows = (SECTIONS[name](args.quick, args.baseline) if name in _WITH_BASELINE
+                else SECTIONS[name](args.quick))
         took[name] = time.perf_counter() - t0
         results[name] = rows
         _print(name, rows)

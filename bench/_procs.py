@@ -42,6 +42,7 @@ def pct(sorted_xs: Sequence[float], q: float) -> float:
 @dataclass
 class _Proc:
     role: str
+    agents: int = 0  # hosted (an agent process)
     cpu_s: float = 0.0
     rss_max: int = 0
 
@@ -84,25 +85,30 @@ class ProcSampler:
                 rss = int((entry / "statm").read_text().split()[1]) * _PAGE
             except (OSError, IndexError, ValueError):
                 continue  # gone meanwhile
-            p = self.procs.setdefault(int(entry.name), _Proc(_role(cmd)))
+            p = self.procs.setdefault(int(entry.name), _Proc(_role(cmd), _agents(cmd)))
             p.cpu_s = cpu
             p.rss_max = max(p.rss_max, rss)
 
     def summary(self, run_s: float, startup_cpu_s: float = 0.0) -> dict[str, Any]:
-        """Per-agent CPU seconds, CPU while running (% of one core over ``run_s``, each
-        agent's ``startup_cpu_s`` taken off) and peak RSS, median and max; the clock's and
-        the recorder's CPU apart; the CPU of all of them."""
-        agents = [p for p in self.procs.values() if p.role == "agent"]
+        """Of the agent processes (hosts): CPU while running (% of one core over
+        ``run_s``, ``startup_cpu_s`` of each taken off) and peak RSS, median and max, and
+        per hosted agent (a host's figure over its agents); the clock's, the recorder's
+        and the launcher's (with the embedded hub) CPU apart; the CPU of all of them."""
+        hosts = [p for p in self.procs.values() if p.role == "agent"]
         other = {p.role: p for p in self.procs.values() if p.role != "agent"}
         out: dict[str, Any] = {}
-        if agents:
-            cpu_s = [p.cpu_s for p in agents]
+        if hosts:
+            cpu_s = [p.cpu_s for p in hosts]
             cpu = [100 * max(0.0, c - startup_cpu_s) / run_s for c in cpu_s]
-            rss = [p.rss_max / 2**20 for p in agents]
-            out |= {"agent_cpu_s_median": statistics.median(cpu_s),
-                    "agent_cpu_pct_median": statistics.median(cpu), "agent_cpu_pct_max": max(cpu),
-                    "agent_rss_mib_median": statistics.median(rss), "agent_rss_mib_max": max(rss)}
-        for role in ("clock", "recorder"):
+            rss = [p.rss_max / 2**20 for p in hosts]
+            per = [r / max(1, p.agents) for r, p in zip(rss, hosts, strict=True)]
+            out |= {"host_cpu_s_median": statistics.median(cpu_s),
+                    "host_cpu_pct_median": statistics.median(cpu), "host_cpu_pct_max": max(cpu),
+                    "host_rss_mib_median": statistics.median(rss), "host_rss_mib_max": max(rss),
+                    "rss_mib_per_agent": statistics.median(per),
+                    "cpu_pct_per_agent": statistics.median(
+                        c / max(1, p.agents) for c, p in zip(cpu, hosts, strict=True))}
+        for role in ("clock", "recorder", "launcher"):
             if role in other:
                 out[f"{role}_cpu_s"] = other[role].cpu_s
         out["cpu_s_total"] = sum(p.cpu_s for p in self.procs.values())
@@ -110,10 +116,14 @@ class ProcSampler:
 
 
 def _role(cmd: str) -> str:
-    if re.search(r"agent\.cli agent\b", cmd):
-        return "agent"
-    if re.search(r"agent\.cli clock\b", cmd):
-        return "clock"
-    if re.search(r"agent\.cli record\b", cmd):
-        return "recorder"
+    for role, word in (("agent", "agent"), ("clock", "clock"), ("recorder", "record"),
+                       ("launcher", "swarm")):
+        if re.search(rf"corral {word}\b", cmd):
+            return role
     return "other"
+
+
+def _agents(cmd: str) -> int:
+    """How many agents a ``corral agent`` command line hosts (``--id``, ``--ids=A,B``)."""
+    ids = re.findall(r"--ids[= ](\S+)", cmd)
+    return len(re.findall(r"--id (\S+)", cmd)) + sum(len(i.split(",")) for i in ids)
