@@ -371,6 +371,9 @@ def cmd_swarm(args: argparse.Namespace) -> int:
     sc = _load(args)
     _preflight(sc)
     plants, clock = _swarm_plants(sc, args.plant or [], args.clock)
+    from corral.swarm import layout
+
+    layout(sc, args.hosts)  # a bad --hosts is an error before anything is made
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     res = run_swarm(sc, args.scenario, _overrides(args), out, clock, args.speed, plants,
@@ -479,7 +482,7 @@ def _parser() -> argparse.ArgumentParser:
     runtime_args(p)
     p.set_defaults(func=cmd_record)
 
-    p = sub.add_parser("swarm", help="one process per agent over Zenoh, with clock and recorder")
+    p = sub.add_parser("swarm", help="the agents over Zenoh on their hosts, with clock and recorder")
     scenario_args(p)
     p.add_argument("--duration", type=float, metavar="S", help="simulated seconds")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")

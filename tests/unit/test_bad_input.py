@@ -81,3 +81,30 @@ def test_minimal_scenario_takes_defaults(capsys: pytest.CaptureFixture[str]) -> 
     """Only what has no default: exosystem, one leader, one follower, one graph."""
     assert main(["check", str(ROOT / "tests" / "minimal.toml")]) == 0
     assert "coupling fixed, trigger periodic" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(("argv", "pattern"), [
+    (["agent", str(PAPER), "--id", "F9"], r"--id F9: not an agent of .*paper\.toml"),
+    (["agent", str(PAPER), "--ids", "F1,F2,F1"], r"--id F1: given twice"),
+    (["agent", str(PAPER)], r"expected --id ID \(repeatable\) or --ids ID,ID"),
+    (["agent", str(PAPER), "--ids", "F1,F2", "--plant", "linear:"],
+     r"--plant 'linear:': expected FOLLOWER=URI when hosting 2 followers"),
+    (["agent", str(PAPER), "--id", "F1", "--id", "F2", "--clock", "realtime", "--plant",
+      "F2=mavlink+tcp://127.0.0.1:1?sysid=2"], r"F2: a follower flying a vehicle runs in a "
+                                               r"process of its own; host it alone"),
+    (["swarm", str(PAPER), "--hosts", "many"],
+     r"--hosts 'many': expected a number of hosts, auto or per-agent"),
+    (["swarm", str(PAPER), "--hosts", "0"], r"--hosts 0: expected at least one"),
+])
+def test_bad_agents_or_layout_is_one_line_exit_2(argv: list[str], pattern: str, tmp_path: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    """Nothing starts (no bus opens, no child, no output directory) on a bad ``--id``,
+    ``--plant`` or ``--hosts``."""
+    import re
+
+    out = tmp_path / "out"
+    assert main([*argv, "--out", str(out)] if argv[0] == "swarm" else argv) == 2
+    assert not out.exists()
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), lines
+    assert re.search(pattern, lines[0]), lines[0]
