@@ -119,6 +119,10 @@ class Host:
         remote = agents - hosted
         self.remote_senders = {s for f in self.followers for s in sends[f]} & remote
         self.remote_receivers = {r for a in self.ids for r in recvs[a]} & remote
+        #: follower -> the followers that hear it (the union of the graphs)
+        self._out = {f: recvs[f] & set(sc.follower_ids) for f in sc.follower_ids}
+        #: the remote receivers whose progress bounds this host's (lockstep's window)
+        self.watch: set[str] = set()
         self.out: set[str] = set()  # hosted agents taken out
         self.tokens: dict[str, Token] = {}
         self._gains: dict[str, Gains] = {}
@@ -155,6 +159,39 @@ class Host:
             out[f] = open_plant(self.uris[f], specs[f], self.sc.dt_s, port)
         return out
 
+    def _reach(self, f: str) -> set[str]:
+        """The followers that depend on follower ``f``, directly or not (hear it, hear one
+        that hears it, ...), in the union of the graphs."""
+        seen, todo = set(), [f]
+        while todo:
+            for r in self._out[todo.pop()]:
+                if r not in seen:
+                    seen.add(r)
+                    todo.append(r)
+        return seen
+
+    def flow_watch(self, present: set[str]) -> set[str]:
+        """Whose progress this host's must wait for so that it runs at most
+        :data:`LOOKAHEAD` periods (plus a path's length) ahead of every remote follower
+        that hears one of its agents: not a receiver that a hosted follower depends on
+        (it cannot fall behind the host by more than the path from it), and of the others
+        one in each group that depend on each other and on no other (everyone else's
+        progress is bounded through one of them). ``present``: the remote agents in the
+        run. In the paper's graphs a leader alone on a process watches one follower of
+        four, a follower alone none."""
+        hosted = {f for f in self.followers if f not in self.out}
+        heard_by = sorted({r for a in self.ids if a not in self.out for r in self.receivers[a]}
+                          & self.remote_receivers & present)
+        reach = {r: self._reach(r) for r in heard_by}
+        need = [r for r in heard_by if not reach[r] & hosted]
+        inside = {r: reach[r] & set(need) for r in need}
+        watch: list[str] = []
+        for r in need:
+            sink = all(r in inside[x] for x in inside[r] if x != r)
+            if sink and not any(w in inside[r] and r in inside[w] for w in watch):
+                watch.append(r)
+        return set(watch)
+
     def keys_of(self, agent: str) -> list[str]:
         """The keys a process of ``agent``'s own would subscribe to (its neighbours')."""
         sc, lockstep = self.sc, self.clock == "lockstep"
@@ -164,7 +201,7 @@ class Host:
                 out.append(key(self.swarm, "leader" if s in sc.leader_ids else "beacon", s))
         if lockstep:  # the beacon each period uses, joins and progress (telemetry, ack)
             near = sorted((self.senders.get(agent, set()) - set(sc.leader_ids))
-                          | self.receivers[agent])
+                          | (self.receivers[agent] & self.watch))
             out += [key(self.swarm, "telemetry", a) for a in near]
             out += [key(self.swarm, "ack", a) for a in sorted(self.senders.get(agent, set())
                                                               | self.receivers[agent])]
@@ -174,6 +211,8 @@ class Host:
         """Subscribe once per key to what the hosted agents need from agents elsewhere,
         watch liveliness, and declare each hosted agent's token."""
         hosted = set(self.ids) - self.out
+        if self.clock == "lockstep" and not self._subscribed:
+            self.watch = self.flow_watch(self.remote_receivers)  # everyone, at the start
         wanted = {k for a in self.ids for k in self.keys_of(a)}
         for k in sorted(wanted):
             owner = k.rsplit("/", 1)[-1]

@@ -82,12 +82,18 @@ class _Lockstep:
         self._deps()
 
     def _deps(self) -> None:
-        """Whom the active hosted agents hear, and who hears them, elsewhere."""
+        """Whom the active hosted agents hear elsewhere, and whose progress bounds theirs
+        (subscribed to, if that changed)."""
         h = self.host
         active = set(h.active)
         self.senders = sorted({s for f in h.followers if f in active for s in h.senders[f]}
                               - active)
-        self.receivers = sorted({r for a in active for r in h.receivers[a]} - active)
+        watch = h.flow_watch(set(self.members))
+        if watch - h.watch:
+            h.watch = watch
+            h.subscribe()
+        h.watch = watch
+        self.receivers = sorted(watch)
 
     # -- who is in the run ----------------------------------------------------------
 
@@ -126,7 +132,7 @@ class _Lockstep:
         inbox, batch, needs = self.inbox, self.batch, Needs()
         hear: list[Beacon] = []
         states: list[LeaderState] = []
-        floor = k - LOOKAHEAD
+        floor = k - LOOKAHEAD  # the window, on those whose progress bounds everyone's
         if floor >= 0:
             for r in self.receivers:
                 m = self.members.get(r)

@@ -33,12 +33,13 @@ def _rejected(log: Path, agent: str | None = None) -> int:
 def _listens_to(agent: str) -> set[str]:
     """The keys an agent's own process subscribes to, lockstep, in the paper's graphs
     (every follower hears every leader and every other follower in one of them): the
-    clock; a follower its senders' beacons and leader states; both the telemetry (the
-    beacon each period uses, how far it got) and the acks (joins) of those it hears and
-    of those that hear it."""
+    clock; a follower its senders' beacons and leader states and the telemetry of the
+    followers it hears (the beacon each period uses); the acks (joins) of those it hears
+    and of those that hear it; a leader, the telemetry of F1 (of the four followers that
+    hear it, all depending on each other, it needs one's progress: agent.host.flow_watch)."""
     others = set(FOLLOWERS) - {agent}
     if agent in LEADERS:
-        return {"clock", *(f"telemetry/{f}" for f in FOLLOWERS), *(f"ack/{f}" for f in FOLLOWERS)}
+        return {"clock", "telemetry/F1", *(f"ack/{f}" for f in FOLLOWERS)}
     return {"clock", *(f"beacon/{f}" for f in others), *(f"leader/{ld}" for ld in LEADERS),
             *(f"telemetry/{f}" for f in others), *(f"ack/{a}" for a in others | set(LEADERS))}
 
