@@ -103,6 +103,7 @@ class Inbox:
         self.first_leader: dict[str, int] = {}  # leader -> first tick heard
         self.clock: deque[ClockTick] = deque()
         self.acks: dict[str, Ack] = {}
+        self.said: dict[str, set[str]] = {}  # ack phase -> the agents whose last word it is
         self.joined: deque[tuple[str, int]] = deque()  # (agent, period) from join acks
         self.alive: set[str] = set()
         self.gone: set[str] = set()  # seen alive, then left (and not back)
@@ -200,12 +201,19 @@ class Inbox:
             self.clock.append(rec)
             self.cond.notify_all()  # the loop looks at the clock between periods
         elif isinstance(rec, Ack) and sender is not None:
-            self.acks[sender] = rec
+            self._said(sender, rec)
             if rec.phase == "join":
                 self.joined.append((sender, rec.tick))
                 self.rejoined.discard(sender)
             if rec.phase in ("join", "done"):
                 self.cond.notify_all()  # a change of who is in the run
+
+    def _said(self, agent: str, ack: Ack) -> None:
+        old = self.acks.get(agent)
+        if old is not None:
+            self.said.get(old.phase, set()).discard(agent)
+        self.acks[agent] = ack
+        self.said.setdefault(ack.phase, set()).add(agent)
 
     def on_alive(self, k: str, joined: bool) -> None:
         agent_id = k.rsplit("/", 1)[-1]
@@ -217,7 +225,7 @@ class Inbox:
                     # hello (its predecessor's last ack no longer speaks for it)
                     self.rejoined.add(agent_id)
                     if agent_id in self.acks:
-                        self.acks[agent_id] = Ack(agent_id, 0, 0, "hello")
+                        self._said(agent_id, Ack(agent_id, 0, 0, "hello"))
                 self.gone.discard(agent_id)
             else:
                 self._left(agent_id, "liveliness")

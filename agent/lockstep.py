@@ -314,7 +314,12 @@ def clock_lockstep(sc: Scenario, inbox: Inbox, send: Callable[[ClockTick], None]
     t0 = time.perf_counter()
     send(ClockTick(0, 0, "start"))
 
-    def over() -> bool:
+    agents = set(sc.follower_ids) | set(sc.leader_ids)
+    done = inbox.said.setdefault("done", set())
+
+    def over() -> bool:  # evaluated on every record: the full check only once it may hold
+        if len(done) + len(inbox.rejoined) < len(agents) - len(inbox.gone):
+            return False
         return all(inbox.acks[a].phase == "done" or a in inbox.rejoined for a in live())
 
     while not inbox.wait(over, WAIT_S):

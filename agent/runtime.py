@@ -210,9 +210,11 @@ def run_clock(sc: Scenario, bus: Bus, clock: str = "lockstep", expect: tuple[str
     bus.watch_alive(f"corral/{swarm}/alive/*", inbox.on_alive)
     bus.declare_alive(key(swarm, "alive", "clock"))
     everyone = agents | set(expect)
+    hello = inbox.said.setdefault("hello", set())
 
-    def all_said_hello() -> bool:
-        return everyone - inbox.gone <= {a for a, r in inbox.acks.items() if r.phase == "hello"}
+    def all_said_hello() -> bool:  # evaluated on every record: the full check only once due
+        return (len(hello) + len(inbox.gone) >= len(everyone)
+                and everyone - inbox.gone <= hello)
 
     if not inbox.wait(all_said_hello, hello_timeout_s):
         missing = sorted(everyone - inbox.gone - set(inbox.acks))
