@@ -11,9 +11,10 @@ simulation (a lookahead of one period):
   after that check: the beacon its receivers use in period k + 1. A period's initial
   broadcast (period 0, or a joiner's first) always fires and is number 1.
 
-So follower i runs period k once it holds, of each possible sender j, the telemetry of
-period k - 1 and the beacon it names (period 0: beacon 1), and of each leader the state
-of period k. What it uses is named by numbers the senders chose deterministically, not by
+So follower i runs period k once it holds, of each sender j of period k's graph, the
+telemetry of period k - 1 and the beacon it names (period 0: beacon 1), or the leader's
+state of period k (a sender whose edge is off is not waited for: its newest beacon is
+heard, propagated from its own period, when the edge is on again). What it uses is named by numbers the senders chose deterministically, not by
 the order in which records arrive, so a lockstep run equals ``corral sim``. No agent runs
 more than :data:`~agent.host.LOOKAHEAD` periods ahead of a follower that hears it (it
 waits for that follower's telemetry of period k - LOOKAHEAD), so inboxes stay bounded.
@@ -42,7 +43,7 @@ from agent.host import LOOKAHEAD, Host
 from agent.inbox import WAIT_S, Inbox, Needs, RuntimeFault
 from agent.plant import Plant
 from agent.scenario import Scenario
-from agent.topology import stamp_ns
+from agent.topology import active_graph_name, stamp_ns
 from agent.wire import Beacon, ClockTick, LeaderState
 
 __all__ = ["clock_lockstep", "host_lockstep"]
@@ -88,6 +89,11 @@ class _Lockstep:
         active = set(h.active)
         self.senders = sorted({s for f in h.followers if f in active for s in h.senders[f]}
                               - active)
+        # by graph: whom the active hosted followers hear in it (a period waits only for
+        # the senders of its graph; the others' words are used when their edges are on)
+        sc = self.sc
+        self.heard_in = {g: sorted({e.sender for e in es if e.receiver in active} - active)
+                         for g, es in sc.topology.graphs.items()}
         watch = h.flow_watch(set(self.members))
         if watch - h.watch:
             h.watch = watch
@@ -141,7 +147,10 @@ class _Lockstep:
                     needs.progress[r] = floor
         if batch is None:
             return needs, hear, states
-        for j in self.senders:
+        sc = self.sc
+        graph = sc.topology.graph if sc.topology.switching != "schedule" else \
+            active_graph_name(sc, k)
+        for j in self.heard_in[graph]:
             m = self.members.get(j)
             if m is None or k < m.since:
                 continue
@@ -217,14 +226,17 @@ class _Lockstep:
                 inbox.wait_needs(needs, deadline - now)
 
     def _prune(self, k: int, hear: list[Beacon]) -> None:
-        """Forget what period k used and anything older; ``cond`` held."""
+        """Forget what period k used, and anything older that no later period can use (a
+        sender's beacons older than the newest its telemetry named); ``cond`` held."""
         inbox, batch = self.inbox, self.batch
         using = {b.agent_id: b.seq for b in hear}
         for j in self.senders:
             if j in self.leader_ids:
                 inbox.prune(j, ticks_below=k + 1)
             elif batch is not None:
-                inbox.prune(j, beacons_below=using.get(j, batch.heard_seq(j)), ticks_below=k - 1)
+                named = inbox.named.get(j, {}).get(k - 1, 0)
+                inbox.prune(j, beacons_below=max(using.get(j, batch.heard_seq(j)), named),
+                            ticks_below=k - 1)
         for r in self.receivers:
             inbox.prune(r, ticks_below=k - 1)
 

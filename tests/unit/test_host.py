@@ -115,13 +115,15 @@ def _obj(rec: object) -> dict[str, object]:
     return json.loads(encode(rec))  # type: ignore[arg-type,no-any-return]
 
 
-@pytest.mark.parametrize("groups", [
-    [["L5", "L6", "L7", "F1", "F2", "F3", "F4"]],
-    [["L5", "L6"], ["L7", "F1"], ["F2", "F3", "F4"]],
-    [["L5"], ["L6"], ["L7"], ["F1"], ["F2"], ["F3"], ["F4"]],
+@pytest.mark.parametrize(("groups", "hold"), [
+    ([["L5", "L6", "L7", "F1", "F2", "F3", "F4"]], "zoh"),
+    ([["L5", "L6"], ["L7", "F1"], ["F2", "F3", "F4"]], "zoh"),
+    ([["L5"], ["L6"], ["L7"], ["F1"], ["F2"], ["F3"], ["F4"]], "zoh"),
+    ([["L5"], ["L6"], ["L7"], ["F1"], ["F2"], ["F3"], ["F4"]], "model"),
 ])
-def test_hosts_equal_the_engine(groups: list[list[str]]) -> None:
-    sc = load_scenario(PAPER, ["duration_s=1.5"])
+def test_hosts_equal_the_engine(groups: list[list[str]], hold: str) -> None:
+    """With the graphs switching every 0.5 s: a sender's word is used when its edge is on."""
+    sc = load_scenario(PAPER, ["duration_s=1.6", "topology.dwell_s=0.5", f"trigger.hold={hold}"])
     got, stats = _run(sc, groups)
     want = _engine(sc)
     assert got.keys() == want.keys()
