@@ -52,6 +52,7 @@ from agent.errors import CorralError, WireError
 from agent.scenario import Scenario
 from agent.wire import (
     ClockTick,
+    LeaderState,
     Telemetry,
     VehicleEvent,
     decode,
@@ -451,30 +452,33 @@ def run_swarm(sc: Scenario, scenario_path: str, overrides: Sequence[str], out: P
                             on_agent_exit, hosts) as sw:
             assert sw.hub is not None
             result.hosts = sw.hosts
-            # progress: the first follower of each host, whose periods are its host's; one
-            # process per agent: the first follower's, for all (one subscription, as before)
+            # progress: the first follower of each host (its telemetry), or its first
+            # leader (its states): that agent's periods are its host's; one process per
+            # agent: the first follower's, for all (one subscription, as before hosts)
             shown = sw.hosts
             if all(len(ids) == 1 for ids in shown.values()):
-                shown = {"swarm": [*sc.leader_ids, *sc.follower_ids]}
+                shown = {"swarm": [*sc.follower_ids, *sc.leader_ids]}
             bar = _Bar(sc, shown, progress)
-            watched = {name: next((a for a in ids if a in sc.follower_ids), None)
+            watched = {name: next((a for a in ids if a in sc.follower_ids), ids[0])
                        for name, ids in shown.items()}
-            host_of = {f: name for name, f in watched.items() if f is not None}
+            host_of = {a: name for name, a in watched.items()}
 
-            def on_telemetry(k: str, payload: bytes) -> None:
+            def on_record(k: str, payload: bytes) -> None:
                 try:
                     _kind, sender, rec = decode_keyed(k, payload)
                 except WireError:
                     return
-                if isinstance(rec, Telemetry) and sender in host_of:
-                    with lock:
-                        result.ticks = max(result.ticks, rec.tick + 1)
-                    sw.heard(rec.stamp_ns)
+                if isinstance(rec, Telemetry | LeaderState) and sender in host_of:
+                    if isinstance(rec, Telemetry):
+                        with lock:
+                            result.ticks = max(result.ticks, rec.tick + 1)
+                        sw.heard(rec.stamp_ns)
                     bar.update(host_of[sender], rec.tick + 1)
 
             sw.hub.subscribe(key(sc.swarm, "clock"), on_clock)
-            for f in host_of:
-                sw.hub.subscribe(key(sc.swarm, "telemetry", f), on_telemetry)
+            for a in host_of:
+                kind = "telemetry" if a in sc.follower_ids else "leader"
+                sw.hub.subscribe(key(sc.swarm, kind, a), on_record)
             with contextlib.ExitStack() as live:
                 if foxglove_port is not None:
                     from corral.foxglove import serve_live  # bridge: only when asked for
@@ -527,7 +531,7 @@ class _Bar:
 
     def __init__(self, sc: Scenario, hosts: dict[str, list[str]], enabled: bool) -> None:
         self.prog = None
-        self.dt_s = sc.dt_s
+        self.dt_s, self.total = sc.dt_s, sc.ticks
         if not enabled:
             return
         from rich.progress import BarColumn, Progress, TextColumn
@@ -550,7 +554,7 @@ class _Bar:
 
     def update(self, host: str, ticks: int) -> None:
         """Called on the hub's callback thread with a host's newest period count."""
-        if self.prog is None or ticks % 20:
+        if self.prog is None or (ticks % 20 and ticks != self.total):
             return
         now = time.perf_counter()
         if self.t0 is None:
