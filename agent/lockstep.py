@@ -80,6 +80,7 @@ class _Lockstep:
                         for a in host.remote_senders | host.remote_receivers
                         if complete or a in alive}
         self.leader_ids = set(sc.leader_ids)
+        self.resubscribe = False
         self._deps()
 
     def _deps(self) -> None:
@@ -95,9 +96,7 @@ class _Lockstep:
         self.heard_in = {g: sorted({e.sender for e in es if e.receiver in active} - active)
                          for g, es in sc.topology.graphs.items()}
         watch = h.flow_watch(set(self.members))
-        if watch - h.watch:
-            h.watch = watch
-            h.subscribe()
+        self.resubscribe |= bool(watch - h.watch)  # done by the loop, the inbox released
         h.watch = watch
         self.receivers = sorted(watch)
 
@@ -213,6 +212,14 @@ class _Lockstep:
                 if any(m.phase == "stop" for m in inbox.clock):
                     return None
                 self._membership()
+                if self.resubscribe:  # someone's progress to watch now (another left)
+                    self.resubscribe = False
+                    inbox.cond.release()  # subscribing waits on the bus, never under it
+                    try:
+                        self.host.subscribe()
+                    finally:
+                        inbox.cond.acquire()
+                    continue
                 needs, hear, states = self._plan(k)
                 if not needs:
                     self._prune(k, hear)
