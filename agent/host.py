@@ -37,6 +37,7 @@ from agent.inbox import Inbox, RuntimeFault
 from agent.plant import Plant, PlantPort, open_plant
 from agent.scenario import Scenario
 from agent.synthesis import Gains, synthesise_follower
+from agent.topology import graphs_in_use
 from agent.wire import Ack, AckPhase, Dims, Record, encode, key
 
 __all__ = ["JOIN_WAIT_S", "LOOKAHEAD", "Host", "RunStats", "receivers_of", "senders_of"]
@@ -62,19 +63,20 @@ class RunStats:
 
 
 def senders_of(sc: Scenario) -> dict[str, set[str]]:
-    """Every follower's possible senders: the agents it hears in some graph."""
+    """Every follower's possible senders: the agents it hears in some graph the run uses."""
     out: dict[str, set[str]] = {f: set() for f in sc.follower_ids}
-    for es in sc.topology.graphs.values():
-        for e in es:
+    for g in graphs_in_use(sc):
+        for e in sc.topology.graphs[g]:
             out[e.receiver].add(e.sender)
     return out
 
 
 def receivers_of(sc: Scenario) -> dict[str, set[str]]:
-    """Every agent's possible receivers: the followers that hear it in some graph."""
+    """Every agent's possible receivers: the followers that hear it in some graph the run
+    uses."""
     out: dict[str, set[str]] = {a: set() for a in (*sc.follower_ids, *sc.leader_ids)}
-    for es in sc.topology.graphs.values():
-        for e in es:
+    for g in graphs_in_use(sc):
+        for e in sc.topology.graphs[g]:
             out[e.sender].add(e.receiver)
     return out
 

@@ -80,8 +80,9 @@ class _Lockstep:
                         for a in host.remote_senders | host.remote_receivers
                         if complete or a in alive}
         self.leader_ids = set(sc.leader_ids)
-        self.resubscribe = False
+        self.resubscribe, self.started, self.k = False, False, start
         self._deps()
+        self.started = True
 
     def _deps(self) -> None:
         """Whom the active hosted agents hear elsewhere, and whose progress bounds theirs
@@ -96,7 +97,17 @@ class _Lockstep:
         self.heard_in = {g: sorted({e.sender for e in es if e.receiver in active} - active)
                          for g, es in sc.topology.graphs.items()}
         watch = h.flow_watch(set(self.members))
-        self.resubscribe |= bool(watch - h.watch)  # done by the loop, the inbox released
+        new = watch - h.watch
+        if new and self.started:
+            # its telemetry so far was not subscribed to; what it says from now on is. Until
+            # then it is taken to be just within the window of the period this host is
+            # at: whoever waits on this host waits for that period's records at most, so
+            # they come, and so does its next telemetry
+            with self.inbox.cond:
+                for r in new:
+                    self.inbox.progress[r] = max(self.inbox.progress.get(r, -1),
+                                                 self.k - LOOKAHEAD)
+        self.resubscribe |= bool(new)  # done by the loop, the inbox released
         h.watch = watch
         self.receivers = sorted(watch)
 
@@ -270,6 +281,7 @@ class _Lockstep:
             h.stats[b.agent_id].broadcasts += 1
             h.publish(b.agent_id, b)
         for k in range(self.start, K):
+            self.k = k
             got = self._wait(k)
             if got is None:
                 return

@@ -24,6 +24,7 @@ __all__ = [
     "active_graph_name",
     "distances",
     "graph_switches",
+    "graphs_in_use",
     "range_graph_name",
     "range_update",
     "stamp_ns",
@@ -61,6 +62,13 @@ def graph_switches(sc: Scenario) -> list[tuple[int, str]]:
         if not out or out[-1][1] != g:
             out.append((k, g))
     return out
+
+
+def graphs_in_use(sc: Scenario) -> list[str]:
+    """The declared graphs a run can use: the sequence of a schedule, else
+    ``topology.graph`` (a range topology's candidates)."""
+    t = sc.topology
+    return list(dict.fromkeys(t.sequence)) if t.switching == "schedule" else [t.graph]
 
 
 def distances(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -18,14 +18,14 @@ import pytest
 from agent.bus import MemoryBus, MemoryNetwork
 from agent.engine import Engine
 from agent.errors import PlantError
-from agent.host import Host, RunStats
+from agent.host import LOOKAHEAD, Host, RunStats
 from agent.inbox import Inbox, Needs
 from agent.lockstep import host_lockstep
 from agent.plant import LinearBackend
 from agent.runtime import run_clock
 from agent.scenario import Scenario, load_scenario
 from agent.synthesis import synthesise
-from agent.wire import Beacon, Dims, Telemetry, decode, encode, key, parse_key
+from agent.wire import Beacon, Dims, LeaderState, Telemetry, decode, encode, key, parse_key
 from tests.conftest import PAPER
 
 
@@ -72,6 +72,9 @@ def _run(sc: Scenario, groups: Sequence[Sequence[str]], fail: dict[str, int] | N
                 seen.setdefault(k, []).append(decode(kind, payload))
 
     net.bus().subscribe(f"corral/{sc.swarm}/**", record)
+    order: list[object] = []  # every record, in the order published (delivery is synchronous)
+    net.bus().subscribe(f"corral/{sc.swarm}/**", lambda k, p: order.append(
+        decode(parse_key(k)[1], p)) if parse_key(k)[1] in ("telemetry", "leader") else None)
     hosts = [Host(sc, g, net.bus()) for g in groups]
     stats: dict[str, RunStats] = {}
     errors: list[BaseException] = []
@@ -101,6 +104,7 @@ def _run(sc: Scenario, groups: Sequence[Sequence[str]], fail: dict[str, int] | N
         t.join(timeout=120)
     assert not errors, errors
     assert not any(t.is_alive() for t in threads)
+    seen["@order"] = order
     return seen, stats
 
 
@@ -126,6 +130,7 @@ def test_hosts_equal_the_engine(groups: list[list[str]], hold: str) -> None:
     sc = load_scenario(PAPER, ["duration_s=1.6", "topology.dwell_s=0.5", f"trigger.hold={hold}"])
     got, stats = _run(sc, groups)
     want = _engine(sc)
+    got.pop("@order")
     assert got.keys() == want.keys()
     for topic, recs in want.items():
         mine = sorted(got[topic], key=lambda r: (r.tick, getattr(r, "seq", 0)))  # type: ignore[attr-defined]
@@ -156,6 +161,21 @@ def test_a_failing_agent_leaves_and_the_rest_goes_on() -> None:
         assert tele[f][-1].tick == sc.ticks - 1 and not stats[f].failed
     assert "F4" in dict(tele["F1"][59].weights)
     assert all("F4" not in dict(t.weights) for t in tele["F1"][60:])
+
+
+def test_a_leader_watches_another_follower_once_its_own_leaves() -> None:
+    """L5 alone watches F1 (of the four that hear it); F1 fails at period 30, and L5 then
+    keeps within the window of F2, the next one (not running to the end at once)."""
+    sc = load_scenario(PAPER, ["duration_s=1.5", "topology.switching=fixed"])
+    got, stats = _run(sc, [["L5"], ["L6", "L7", "F1"], ["F2", "F3", "F4"]], fail={"F1": 30})
+    assert stats["F1"].failed and stats["L5"].ticks == sc.ticks
+    ahead, led = 0, -1
+    for rec in got["@order"]:
+        if isinstance(rec, LeaderState) and rec.agent_id == "L5":
+            led = rec.tick
+        elif isinstance(rec, Telemetry) and rec.agent_id == "F2" and rec.tick > 40:
+            ahead = max(ahead, led - rec.tick)
+    assert 0 < ahead <= LOOKAHEAD + 4  # F1 -> F2 ... : a path's length more at most
 
 
 @pytest.mark.parametrize(("ids", "watched"), [
