@@ -36,6 +36,7 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 from agent.batch import FollowerBatch, HostPlants
 from agent.core import LeaderCore
@@ -46,7 +47,7 @@ from agent.scenario import Scenario
 from agent.topology import active_graph_name, stamp_ns
 from agent.wire import Beacon, ClockTick, LeaderState
 
-__all__ = ["clock_lockstep", "host_lockstep"]
+__all__ = ["Schedule", "clock_lockstep", "host_lockstep"]
 
 _log = logging.getLogger("corral.runtime")
 
@@ -336,12 +337,24 @@ def host_lockstep(host: Host, plants: dict[str, Plant], start: int) -> None:
     _Lockstep(host, plants, start).run()
 
 
+class Schedule(Protocol):
+    """What the clock publishes as the run goes (the graph schedule's records,
+    :class:`agent.runtime._TopologyRecords`): the clock's thread calls :meth:`watch` and
+    :meth:`publish_due`; :meth:`due` is evaluated with the inbox's ``cond`` held."""
+
+    def watch(self) -> None: ...
+
+    def due(self) -> bool: ...
+
+    def publish_due(self) -> None: ...
+
+
 def clock_lockstep(sc: Scenario, inbox: Inbox, send: Callable[[ClockTick], None],
-                   live: Callable[[], set[str]]) -> float:
+                   live: Callable[[], set[str]], schedule: Schedule | None = None) -> float:
     """The clock's side, once every agent said hello: ``start``; then, once every live
     agent in the run said done, ``stop``; the seconds from the start to the stop. An agent
     back after leaving is in the run once it said join. ``live()`` is the agents still
-    alive. Blocks."""
+    alive. Meanwhile ``schedule`` publishes what falls due as the run goes. Blocks."""
     t0 = time.perf_counter()
     send(ClockTick(0, 0, "start"))
 
@@ -353,7 +366,17 @@ def clock_lockstep(sc: Scenario, inbox: Inbox, send: Callable[[ClockTick], None]
             return False
         return all(inbox.acks[a].phase == "done" or a in inbox.rejoined for a in live())
 
-    while not inbox.wait(over, WAIT_S):
-        pass
+    def woken() -> bool:
+        return over() or (schedule is not None and schedule.due())
+
+    while True:
+        if schedule is not None:
+            schedule.watch()
+        inbox.wait(woken, WAIT_S)
+        if schedule is not None:
+            schedule.publish_due()
+        with inbox.cond:
+            if over():
+                break
     send(ClockTick(sc.ticks, stamp_ns(sc.ticks, sc.dt_s), "stop"))
     return time.perf_counter() - t0

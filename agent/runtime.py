@@ -18,7 +18,7 @@ import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 
-from agent.bus import Bus
+from agent.bus import Bus, Subscription
 from agent.core import FollowerCore
 from agent.errors import CorralError, PlantError
 from agent.host import Host, RunStats
@@ -148,18 +148,26 @@ def run_leader(sc: Scenario, lid: str, bus: Bus, clock: str = "lockstep",
 
 class _TopologyRecords:
     """The graph schedule as ``TopologyEvent`` records, from the clock, which knows it:
-    the records the engine writes, so that a swarm's session has them too. Lockstep: all
-    of them with the start, each stamped with its period's simulated time (the clock sees
-    no period go by: agents advance on each other's records; a recorder files by stamp).
-    Realtime: each at its period's start on the wall clock, from a thread started with
-    the start and stopped with the stop. A range topology is one graph by name."""
+    the records the engine writes, so that a swarm's session has them too, each stamped
+    with its period's start. Realtime: each at its period's start on the wall clock, from
+    a thread started with the start and stopped with the stop. Lockstep (the clock sees no
+    period go by: agents advance on each other's records): the first with the start, each
+    next one once the run reached its period -- once the telemetry of the period before
+    came from a follower the clock watches (one: the first alive, the next once it left),
+    so that the records come in their place among the others (a recorder writes in
+    arrival order; a replay paces by it). A range topology is one graph by name."""
 
-    def __init__(self, sc: Scenario, bus: Bus, clock: str, speed: float | None) -> None:
+    def __init__(self, sc: Scenario, bus: Bus, clock: str, speed: float | None,
+                 inbox: Inbox, live: Callable[[], set[str]]) -> None:
         self.sc, self.bus, self.clock = sc, bus, clock
+        self.inbox, self.live = inbox, live
         self.switches = dict(graph_switches(sc))
         self.period_ns = round(sc.dt_s * 1e9 / (speed or 1.0))
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._pending = sorted(self.switches)  # lockstep: not published yet
+        self._watched: str | None = None
+        self._sub: Subscription | None = None
 
     def _publish(self, k: int, epoch_ns: int) -> None:
         ts = epoch_ns + stamp_ns(k, self.sc.dt_s)
@@ -176,8 +184,9 @@ class _TopologyRecords:
     def before(self, msg: ClockTick) -> None:
         """Called with every clock message, before it is sent."""
         if msg.phase == "start" and self.clock == "lockstep":
-            for k in sorted(self.switches):
-                self._publish(k, 0)
+            self._pending = [k for k in self._pending if k > 0]
+            if 0 in self.switches:
+                self._publish(0, 0)
         elif msg.phase == "start":
             self._thread = threading.Thread(target=self._on_wall_clock, args=(msg.stamp_ns,),
                                             name="clock-topology", daemon=True)
@@ -185,18 +194,53 @@ class _TopologyRecords:
         elif msg.phase == "stop":
             self.close()
 
+    # lockstep (agent.lockstep.Schedule), on the clock's thread
+
+    def watch(self) -> None:
+        """Watch the first follower alive, if the one watched left (or none is yet)."""
+        if not self._pending or (self._watched is not None and self._watched in self.live()):
+            return
+        if self._sub is not None:
+            self._sub.close()
+            self._sub = None
+        alive = self.live()
+        self._watched = next((f for f in self.sc.follower_ids if f in alive), None)
+        if self._watched is not None:
+            k = key(self.sc.swarm, "telemetry", self._watched)
+            self._sub = self.bus.subscribe(k, self.inbox.subscriber(k))
+
+    def _reached(self) -> int:
+        """The period the watched follower's telemetry says the run reached; ``cond`` held."""
+        w = self._watched
+        return -1 if w is None else self.inbox.progress.get(w, -2) + 1
+
+    def due(self) -> bool:
+        return bool(self._pending) and (self._reached() >= self._pending[0]
+                                        or self._watched in self.inbox.gone)
+
+    def publish_due(self) -> None:
+        with self.inbox.cond:
+            reached = self._reached()
+            if self._watched is not None:
+                self.inbox.prune(self._watched, ticks_below=reached)
+        while self._pending and self._pending[0] <= reached:
+            self._publish(self._pending.pop(0), 0)
+
     def close(self) -> None:
         self._stop.set()
         if self._thread is not None:
             self._thread.join()
+        if self._sub is not None:
+            self._sub.close()
+            self._sub = None
 
 
 def run_clock(sc: Scenario, bus: Bus, clock: str = "lockstep", expect: tuple[str, ...] = (),
               speed: float | None = None, on_tick: Callable[[ClockTick], None] | None = None,
               hello_timeout_s: float = 120.0) -> tuple[int, int, float]:
     """Drive a swarm: wait for every agent (and ``expect``, e.g. the recorder) to say
-    hello, then publish the start (lockstep: with the graph schedule's records); the stop
-    once the run is over. Returns the number of periods, of payloads rejected, and the
+    hello, then publish the start, and the graph schedule's records as the run reaches
+    them (:class:`_TopologyRecords`); the stop once the run is over. Returns the number of periods, of payloads rejected, and the
     seconds from the start to the stop. An agent whose liveliness goes, or whose process
     ``corral swarm`` saw exit (an ``exit`` event), is no longer waited for -- its hello
     either: a follower that cannot start does not hold the start back. Blocks;
@@ -222,7 +266,6 @@ def run_clock(sc: Scenario, bus: Bus, clock: str = "lockstep", expect: tuple[str
     if agents <= inbox.gone:
         raise RuntimeFault("clock: every agent left before the run")
     chan = key(swarm, "clock")
-    topology = _TopologyRecords(sc, bus, clock, speed)
 
     def send(msg: ClockTick) -> None:
         topology.before(msg)
@@ -234,11 +277,13 @@ def run_clock(sc: Scenario, bus: Bus, clock: str = "lockstep", expect: tuple[str
         with inbox.cond:
             return agents - inbox.gone
 
+    topology = _TopologyRecords(sc, bus, clock, speed, inbox, live)
+
     try:
         if clock == "realtime":
             run_s = clock_realtime(sc, inbox, send, live, speed)
         else:
-            run_s = clock_lockstep(sc, inbox, send, live)
+            run_s = clock_lockstep(sc, inbox, send, live, topology)
     finally:
         topology.close()
     return sc.ticks, inbox.rejected, run_s
