@@ -230,7 +230,7 @@ def test_the_loop_is_woken_once_what_it_needs_is_in() -> None:
     b = Beacon("F1", 2, 3, 30, (1.0, 2.0), (1.0, 2.0), "event")
     inbox.on_message("corral/s/beacon/F1", encode(b))
     assert not woken.wait(0.05)  # F2's progress still missing
-    tele = Telemetry("F2", 5, 50, (0.0, 0.0), (0.0,), (0.0, 0.0), "G", (), 0, 1)
+    tele = Telemetry("F2", 5, 50, (0.0, 0.0), (0.0,), (0.0, 0.0), "G", {}, 0, 1)
     inbox.on_message("corral/s/telemetry/F2", encode(tele))
     assert woken.wait(5.0)
     t.join()
