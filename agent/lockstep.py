@@ -101,13 +101,16 @@ class _Lockstep:
         new = watch - h.watch
         if new and self.started:
             # its telemetry so far was not subscribed to; what it says from now on is. Until
-            # then it is taken to be just within the window of the period this host is
-            # at: whoever waits on this host waits for that period's records at most, so
-            # they come, and so does its next telemetry
+            # then it is taken to be just within the window of this host's next period
+            # (subscribed to before that period's records go out): whoever waits on this
+            # host waits for those records at most, so they come, and so does its next
+            # telemetry. (Within the window of this period only, a telemetry sent before the
+            # subscription took effect could leave the next period waiting for one that
+            # was already sent: two hosts waiting on each other.)
             with self.inbox.cond:
                 for r in new:
                     self.inbox.progress[r] = max(self.inbox.progress.get(r, -1),
-                                                 self.k - LOOKAHEAD)
+                                                 self.k + 1 - LOOKAHEAD)
         self.resubscribe |= bool(new)  # done by the loop, the inbox released
         h.watch = watch
         self.receivers = sorted(watch)
