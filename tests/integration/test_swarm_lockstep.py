@@ -4,6 +4,8 @@ every layout of its agents on processes."""
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +15,7 @@ from agent.generate import generated_scenario, to_toml
 from agent.wire import encode
 from corral.cli import main
 from corral.session import read_session
-from tests.conftest import PAPER
+from tests.conftest import PAPER, ROOT
 
 
 def _records(path: Path) -> dict[str, list[dict]]:  # type: ignore[type-arg]
@@ -70,9 +72,18 @@ def test_lockstep_swarm_equals_sim(tmp_path: Path, overrides: list[str], hosts: 
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("hosts", ["auto", "2"])
-def test_generated_swarm_equals_sim(tmp_path: Path, hosts: str) -> None:
-    """A generated swarm, as ``python -m agent.generate`` writes one (documented)."""
+def test_generated_64_agents_equal_sim(tmp_path: Path) -> None:
+    """README's bigger swarm, as documented: ``python -m agent.generate 61 g.toml``, then
+    ``corral swarm g.toml`` in the default layout (2 simulated seconds here)."""
+    path = tmp_path / "g.toml"
+    subprocess.run([sys.executable, "-m", "agent.generate", "61", str(path)], cwd=ROOT,
+                   check=True, timeout=120)
+    _sim_and_swarm(tmp_path, path, ["--set", "duration_s=2"], "auto")
+
+
+@pytest.mark.slow
+def test_generated_swarm_on_two_hosts_equals_sim(tmp_path: Path) -> None:
+    """A generated swarm on two hosts: records cross between them both ways."""
     path = tmp_path / "g.toml"
     path.write_text(to_toml(dict(generated_scenario(21, overrides={"duration_s": 1.5}).resolved)))
-    _sim_and_swarm(tmp_path, path, [], hosts)
+    _sim_and_swarm(tmp_path, path, [], "2")
