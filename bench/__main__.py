@@ -141,9 +141,11 @@ def _generated(d: str, followers: int, overrides: dict[str, Any]) -> Path:
 def _row(figure: str, target: str, runs: list[dict[str, Any]], key: str = "x_realtime",
          **extra: Any) -> dict[str, Any]:
     """A table row: the median (min, max) of ``key`` over ``runs``, the first run's other
-    figures."""
+    figures, and the highest load average of any run (``load_1min``)."""
+    loads = [r["load_1min"] for r in runs if "load_1min" in r]
     return {"figure": figure, "target": target, "repeats": len(runs), **_spread(runs, key),
-            **{k: v for k, v in runs[0].items() if k != key}, **extra}
+            **{k: v for k, v in runs[0].items() if k != key},
+            **({"load_1min": max(loads)} if loads else {}), **extra}
 
 
 def bench_lockstep(quick: bool, baseline: Path | None = None) -> list[dict[str, Any]]:

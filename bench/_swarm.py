@@ -7,7 +7,8 @@ CPU and memory of its processes from /proc while it runs (:class:`bench._procs.P
 and reads what the run says of itself: the periods and seconds of the run proper from the
 clock's log (start-up and the hello wait excluded), the start-up from the launcher's last
 line, the hosts from ``logs/hosts.txt``; realtime rows add the session's deadline misses
-and, beside them, a bare sleep loop's (the machine's own misses in the same seconds).
+and, beside them, a bare sleep loop's (the machine's own misses in the same seconds);
+``load_1min``, the higher of the one-minute load averages before and after the run.
 """
 
 from __future__ import annotations
@@ -91,6 +92,7 @@ def swarm_run(scenario: Path, overrides: list[str] | None = None, *, clock: str 
         elif hosts != "per-agent":
             raise ValueError(f"{code} has no agent hosts: only --hosts per-agent")
         env = dict(os.environ, PYTHONPATH=str(code))
+        load_before = os.getloadavg()[0]  # a shared machine: the load beside every figure
         bare = BareLoop(bare_loop_hz) if bare_loop_hz else None
         try:
             with ProcSampler(str(out)) as procs:
@@ -111,7 +113,8 @@ def swarm_run(scenario: Path, overrides: list[str] | None = None, *, clock: str 
             "ticks": ticks, "run_s": run_s, "ticks_per_s": ticks / run_s,
             "x_realtime": ticks / run_s * sc.dt_s,
             "startup_s": float(m[1]) if m else None, "wall_s": float(m[2]) if m else None,
-            "hello_wait_s": hello_s}
+            "hello_wait_s": hello_s,
+            "load_1min": round(max(load_before, os.getloadavg()[0]), 1)}
         if clock == "realtime":
             s = summarize(out / "session.mcap")
             periods = s["ticks"] * len(sc.followers)
