@@ -89,9 +89,9 @@ PER_AGENT, HOSTS_AUTO = "per-agent", "auto"
 
 def _auto_hosts(sc: Scenario) -> int:
     """How many agent hosts ``auto`` runs: one (BENCHMARKS.md, "Layouts": on two cores,
-    with the recorder apart, one host beat two at every swarm size measured, from the
-    paper's 7 agents to 1,000, because a second host pays for every record it takes from
-    the first, and its periods wait for them)."""
+    with the recorder apart, one host beat two in every pair of runs but one at a load
+    the runs themselves had raised, from the paper's 7 agents to 1,000, because a second
+    host pays for every record it takes from the first, and its periods wait for them)."""
     return 1
 
 
