@@ -16,6 +16,9 @@ of a hosted follower are heard in-process, as it broadcasts them.
 exact discretisation as :class:`~agent.plant.LinearBackend`), any other backend one by one.
 
 Not thread-safe: one loop owns a batch (bus callbacks only hand records to that loop).
+
+One module, though just over 400 lines: the batch and the plants it steps share their row
+order and one period's arrays, and must stay bit for bit what the engine computes.
 """
 
 from __future__ import annotations

@@ -27,6 +27,10 @@ without it (or, with "stop", everyone stops). The clock or the recorder failing 
 the swarm. Ctrl-C stops every child (the
 recorder closes its file first); no child is left running on any path out of
 :func:`run_swarm`.
+
+One module of some 570 lines: the layout, the children, their supervision and the
+progress display are one launcher, sharing its children's names and the hub they talk
+through; what could stand apart (the hubs file, :mod:`corral.hubs`) does.
 """
 
 from __future__ import annotations
