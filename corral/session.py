@@ -7,8 +7,10 @@ A session is one MCAP file. Every message is a wire record as its JSON bytes
 ``log_time`` and ``publish_time`` are the record's ``stamp_ns``. One metadata record
 named ``corral`` describes the run (:class:`SessionMeta`).
 
-Writing goes through the ``mcap`` package's writer: :class:`SessionWriter` for records,
-:class:`RawWriter` for raw records (a recovered file, a copy with a Foxglove scene).
+Writing: :class:`SessionWriter` for records, through foxglove-sdk's compiled MCAP writer
+(what ``corral sim`` and the recorder write); :class:`RawWriter` for raw records (a
+recovered file, a copy with a Foxglove scene) through the ``mcap`` package's, which keeps
+each message's ``publish_time`` and ``sequence`` as read (the SDK sets its own).
 Reading goes through :class:`corral.scan.RawScan`, as every reader of sessions does.
 
 Crash safety: the metadata is written and flushed before any message, chunks are
@@ -28,13 +30,18 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any, Final, NamedTuple
+from typing import IO, TYPE_CHECKING, Any, Final, NamedTuple
 
+import foxglove
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from mcap.writer import CompressionType, Writer
 
 from agent import wire
 from agent.errors import SessionError, WireError
 from corral.scan import RawChannel, RawItem, RawMessage, RawMetadata, RawScan, RawSchema
+
+if TYPE_CHECKING:
+    from foxglove._foxglove_py import BaseChannel
 
 __all__ = [
     "CLOCKS",
@@ -154,8 +161,15 @@ class _State(enum.Enum):
 
 
 class SessionWriter:
-    """Writes one session file; a context manager, and leaving it finishes the file
-    (summary section and indexes), even on an exception.
+    """Writes one session file through foxglove-sdk's MCAP writer (Rust: about 2 µs of
+    CPU a message, against 5 for the ``mcap`` package's); a context manager, and leaving
+    it finishes the file (summary section and indexes), even on an exception.
+
+    Chunks are zstd-compressed and buffered whole in memory (``disable_seeking``), so
+    the file on disk is always a run of whole records: a process killed at any moment
+    leaves every chunk it flushed readable by :class:`corral.scan.RawScan`. Each message
+    is stored with ``log_time`` = ``publish_time`` = ``stamp_ns`` and a per-channel
+    ``sequence`` from 1 (the SDK numbers them); the header's library is the SDK's.
 
     Not thread-safe: one thread owns the writer. ``write`` never blocks on anything
     but the file.
@@ -175,20 +189,24 @@ class SessionWriter:
         self._flush_interval_s = flush_interval_s
         self._monotonic = monotonic
         entries = metadata.to_metadata()
+        # a context of its own: the channels of this file only, none of the process's
+        self._context = foxglove.Context()
+        options = MCAPWriteOptions(compression=MCAPCompression.Zstd, chunk_size=chunk_size,
+                                   disable_seeking=True, compression_threads=0)
         try:
-            self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 (owned until close)
+            self._writer = foxglove.open_mcap(self.path, allow_overwrite=True,
+                                              context=self._context, writer_options=options)
         except OSError as exc:
-            raise SessionError(f"{self.path}: cannot create session file: {exc}") from None
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+            raise SessionError(f"{self.path}: cannot create session file: "
+                               f"{exc.strerror or exc}") from None
         try:
-            self._writer.start(profile="", library="corral")
-            self._writer.add_metadata(METADATA_NAME, entries)
-            self._file.flush()
+            self._writer.write_metadata(METADATA_NAME, entries)
+            self._writer.flush()
         except OSError as exc:
-            self._file.close()
+            self._writer.close()
             raise SessionError(f"{self.path}: cannot write session header: {exc}") from None
-        self._schemas: dict[str, int] = {}
-        self._channels: dict[str, tuple[int, str]] = {}
+        self._schemas: dict[str, foxglove.Schema] = {}
+        self._channels: dict[str, tuple[BaseChannel, str]] = {}
         self._last_flush = monotonic()
         self._state = _State.OPEN
         self.n_written = 0
@@ -199,7 +217,7 @@ class SessionWriter:
     def __exit__(self, *exc_info: object) -> None:
         self.close()
 
-    def _channel(self, topic: str, kind: str) -> int:
+    def _channel(self, topic: str, kind: str) -> BaseChannel:
         known = self._channels.get(topic)
         if known is not None:
             if known[1] != kind:
@@ -207,31 +225,27 @@ class SessionWriter:
                     f"{self.path}: topic {topic!r} carries {known[1]!r} records, not {kind!r}"
                 )
             return known[0]
-        if kind not in self._schemas:
+        schema = self._schemas.get(kind)
+        if schema is None:
             try:
-                schema = wire.json_schema(kind)
+                body = wire.json_schema(kind)
             except KeyError:
                 raise SessionError(f"{self.path}: unknown record kind {kind!r}") from None
-            self._schemas[kind] = self._writer.register_schema(
-                name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode()
-            )
-        channel_id = self._writer.register_channel(
-            topic=topic, message_encoding="json", schema_id=self._schemas[kind]
-        )
-        self._channels[topic] = (channel_id, kind)
-        return channel_id
+            schema = self._schemas[kind] = foxglove.Schema(
+                name=body["title"], encoding="jsonschema", data=json.dumps(body).encode())
+        # not foxglove.Channel: it keeps every channel in a module-level dict for good
+        channel = self._context._create_channel(topic, message_encoding="json", schema=schema)
+        self._channels[topic] = (channel, kind)
+        return channel
 
     def write(self, topic: str, kind: str, stamp_ns: int, payload: bytes) -> None:
         """Append already-encoded record bytes of ``kind`` on ``topic`` at ``stamp_ns``."""
         if self._state is not _State.OPEN:
             raise SessionError(f"{self.path}: session writer is closed")
-        channel_id = self._channel(topic, kind)
-        try:
-            self._writer.add_message(
-                channel_id=channel_id, log_time=stamp_ns, publish_time=stamp_ns, data=payload
-            )
-        except OSError as exc:
-            raise SessionError(f"{self.path}: cannot write message: {exc}") from None
+        known = self._channels.get(topic)
+        channel = known[0] if known is not None and known[1] == kind else self._channel(topic,
+                                                                                         kind)
+        channel.log(payload, stamp_ns)
         self.n_written += 1
         if self._monotonic() - self._last_flush >= self._flush_interval_s:
             self.flush()
@@ -245,11 +259,11 @@ class SessionWriter:
         self.write(topic, rec.kind, rec.stamp_ns, wire.encode(rec))
 
     def flush(self) -> None:
-        """Close the chunk in progress and flush the file (no fsync)."""
+        """Close the chunk in progress and write it out (no fsync)."""
         if self._state is not _State.OPEN:
             raise SessionError(f"{self.path}: session writer is closed")
         try:
-            self._writer.flush()  # type: ignore[no-untyped-call]
+            self._writer.flush()
         except OSError as exc:
             raise SessionError(f"{self.path}: cannot flush session file: {exc}") from None
         self._last_flush = self._monotonic()
@@ -260,11 +274,9 @@ class SessionWriter:
             return
         self._state = _State.CLOSED
         try:
-            self._writer.finish()  # type: ignore[no-untyped-call]
+            self._writer.close()
         except OSError as exc:
             raise SessionError(f"{self.path}: cannot finish session file: {exc}") from None
-        finally:
-            self._file.close()
 
 
 class RawWriter:
