@@ -314,6 +314,7 @@ def key(swarm: str, kind: str, agent_id: str | None = None) -> str:
     return f"{head}/{_ident(agent_id, 'agent_id')}" if with_id and agent_id is not None else head
 
 
+@functools.lru_cache(maxsize=4096)  # a swarm's keys repeat: each is checked once
 def parse_key(k: str) -> tuple[str, str, str | None]:
     """Split a key expression into (swarm, kind, agent id or None); raises WireError."""
     parts = k.split("/")

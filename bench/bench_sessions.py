@@ -133,7 +133,7 @@ def _footer_written(path: Path) -> bool:
         return False
 
 
-def _publish_step(bus: Any, hello: threading.Event, step: dict[str, Any], pool: Traffic,
+def _publish_step(publish: Any, hello: threading.Event, step: dict[str, Any], pool: Traffic,
                   last: Traffic, last_tick: int) -> dict[str, Any]:
     """One recorder's run: its hello (answered with a line; the run starts at the next
     line of stdin), trigger, the paced traffic, the last telemetry, stop, the footer."""
@@ -142,10 +142,10 @@ def _publish_step(bus: Any, hello: threading.Event, step: dict[str, Any], pool: 
     print(json.dumps({"hello": True}), flush=True)
     if not sys.stdin.readline():
         return {"error": "stdin closed before the run"}
-    bus.publish(*_clock("trigger", 0))
+    publish(*_clock("trigger", 0))
     rate: float | None = step["rate"]
     count, max_s = int(step["count"]), float(step["max_s"])
-    publish, n_pool = bus.publish, len(pool)
+    n_pool = len(pool)
     i = 0
     t0 = time.monotonic()
     while i < count:
@@ -163,9 +163,9 @@ def _publish_step(bus: Any, hello: threading.Event, step: dict[str, Any], pool: 
             publish(*pool[i % n_pool])
             i += 1
     for k, payload in last:
-        bus.publish(k, payload)
+        publish(k, payload)
     t_last = time.monotonic()
-    bus.publish(*_clock("stop", last_tick))
+    publish(*_clock("stop", last_tick))
     out = Path(step["out"])
     while not _footer_written(out):
         if time.monotonic() > t_last + DONE_TIMEOUT_S:
@@ -180,24 +180,38 @@ def _publisher(hub_cfg: str, last_tick: int) -> None:
     JSON object: ``rate`` msg/s or null, ``count``, ``max_s``, ``out``; then, once it
     answered ``hello``, any line to start) and answers each with a JSON line of
     monotonic times (CLOCK_MONOTONIC: comparable across processes); exits at the end of
-    stdin."""
-    from agent.bus import ZenohBus, ZenohOptions
+    stdin. It publishes through zenoh-python's own publishers (reliable, blocking, as
+    the bus's), one declared per key beforehand: about 3 µs a message, so that it can
+    offer more than a recorder takes."""
+    import zenoh
+
     from agent.wire import key
 
     pool, last = _pool(last_tick)
     hello = threading.Event()
 
-    def on_ack(_k: str, payload: bytes) -> None:
-        if b'"hello"' in payload:
+    def on_ack(sample: Any) -> None:
+        if b'"hello"' in sample.payload.to_bytes():
             hello.set()
 
-    with ZenohBus(ZenohOptions(config_file=Path(hub_cfg))) as bus:
-        bus.subscribe(key(SWARM, "ack", "recorder"), on_ack)
+    session = zenoh.open(zenoh.Config.from_file(hub_cfg))
+    try:
+        keys = {k for k, _ in (*pool, *last, _clock("stop", 0))}
+        pubs = {k: session.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK,
+                                             reliability=zenoh.Reliability.RELIABLE)
+                for k in keys}
+
+        def publish(k: str, payload: bytes) -> None:
+            pubs[k].put(payload)
+
+        session.declare_subscriber(key(SWARM, "ack", "recorder"), on_ack)
         print(json.dumps({"ready": True}), flush=True)
         while line := sys.stdin.readline():
             hello.clear()
-            answer = _publish_step(bus, hello, json.loads(line), pool, last, last_tick)
+            answer = _publish_step(publish, hello, json.loads(line), pool, last, last_tick)
             print(json.dumps(answer), flush=True)
+    finally:
+        session.close()  # type: ignore[no-untyped-call]
 
 
 # ------------------------------------------------------------------ processes
@@ -343,13 +357,46 @@ def bench_recorder(quick: bool, tmp: Path) -> list[dict[str, Any]]:
     return rows
 
 
+class _DirectBus:
+    """The recorder's bus with no bus in it, for :func:`bench_recorder_loop`: its hello
+    hands the whole run to its subscription's callback at once, in its own thread (as a
+    bus thread would, one message after another)."""
+
+    def __init__(self, script: Traffic) -> None:
+        self.script = script
+        self.callbacks: dict[str, Any] = {}
+        self.started: list[float] = []
+
+    def subscribe(self, key_expr: str, on_message: Any) -> Any:
+        self.callbacks[key_expr] = on_message
+        return _Closed()
+
+    def watch_alive(self, key_expr: str, on_change: Any) -> Any:
+        return _Closed()
+
+    def declare_alive(self, key: str) -> Any:
+        return _Closed()
+
+    def publish(self, key: str, payload: bytes) -> None:
+        if self.started or b'"hello"' not in payload:
+            return
+        (deliver,) = (cb for k, cb in self.callbacks.items() if k.endswith("/**"))
+        self.started[:] = [time.perf_counter(), time.thread_time()]
+        for k, p in self.script:
+            deliver(k, p)
+
+
+class _Closed:
+    def close(self) -> None:
+        pass
+
+
 def bench_recorder_loop(quick: bool, tmp: Path) -> dict[str, Any]:
-    """:func:`corral.recorder.run_recorder` in this process on a :class:`MemoryBus`, the
-    whole run queued at its first hello: what its own loop (validate every payload,
-    write, finish the file) does per second and per message of CPU."""
-    from agent.bus import MemoryNetwork
+    """:func:`corral.recorder.run_recorder` in this process with no bus: the whole run
+    handed to its subscription's callback at its first hello, in its own thread (see
+    :class:`_DirectBus`). What it does per second and per message of CPU from the first
+    message to the finished file (validate every payload, write, finish the file)."""
     from agent.scenario import load_scenario
-    from agent.wire import key
     from corral.recorder import run_recorder
     from corral.session import SessionMeta
 
@@ -360,31 +407,17 @@ def bench_recorder_loop(quick: bool, tmp: Path) -> dict[str, Any]:
     pool, last = _pool(sc.ticks - 1)
     count = 30_000 if quick else 100_000
     script = [_clock("trigger", 0), *(pool[i % len(pool)] for i in range(count)), *last,
-           _clock("stop", sc.ticks - 1)]
+              _clock("stop", sc.ticks - 1)]
     walls, cpus = [], []
     for _ in range(1 if quick else 3):
-        network = MemoryNetwork()
-        feeder = network.bus()
-        filled: list[float] = []
-
-        def on_hello(_k: str, payload: bytes, feeder: Any = feeder,
-                     filled: list[float] = filled) -> None:
-            # delivery is synchronous: this runs in the recorder's thread, in its publish
-            if filled or b'"hello"' not in payload:
-                return
-            filled.append(0.0)
-            for k, p in script:
-                feeder.publish(k, p)
-            filled[:] = [time.perf_counter(), time.thread_time()]
-
-        feeder.subscribe(key(SWARM, "ack", "recorder"), on_hello)
+        bus = _DirectBus(script)
         out = tmp / "loop.mcap"
-        stats = run_recorder(network.bus(), out, meta, sc.ticks - 1)
+        stats = run_recorder(bus, out, meta, sc.ticks - 1)  # type: ignore[arg-type]
         end, end_cpu = time.perf_counter(), time.thread_time()
-        if len(filled) != 2 or stats.written != len(script) or stats.rejected:
+        if len(bus.started) != 2 or stats.written != len(script) or stats.rejected:
             raise RuntimeError(f"recorder loop: {stats} of {len(script)} messages")
-        walls.append(end - filled[0])
-        cpus.append(end_cpu - filled[1])
+        walls.append(end - bus.started[0])
+        cpus.append(end_cpu - bus.started[1])
         out.unlink()
     med = statistics.median(walls)
     return _row(what="recorder loop, no bus", messages=len(script), lost=0,
