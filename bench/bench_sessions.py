@@ -274,6 +274,15 @@ def _corral(*args: str) -> list[str]:
     return [sys.executable, "-m", "corral", *args]
 
 
+def _env(code: Path) -> dict[str, str]:
+    """The environment of a child running the checkout ``code`` (this one, or a
+    baseline's, first on the path; the same interpreter and packages)."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    if code != ROOT:
+        env["PYTHONPATH"] = str(code)
+    return env
+
+
 # ------------------------------------------------------------------ recorder
 
 
@@ -461,30 +470,35 @@ def bench_replay_memory(session: Path, repeats: int, what: str) -> dict[str, Any
 _DESCRIBE: Final = re.compile(r"replayed (\d+) messages .*\(([\d.]+) s of session\) in ([\d.]+) s")
 
 
-def bench_replay_zenoh(session: Path, repeats: int, tmp: Path, what: str) -> dict[str, Any]:
-    """``corral replay --as-fast-as-possible`` into a router here that counts arrivals."""
+def bench_replay_zenoh(session: Path, repeats: int, tmp: Path, what: str,
+                       code: Path = ROOT) -> dict[str, Any]:
+    """``corral replay --as-fast-as-possible`` (of the checkout ``code``) into a router
+    here whose subscriber only counts arrivals (no lock, no wake-up per message: it
+    must not be what holds the replay back)."""
     from agent.bus import ZenohBus, ZenohOptions
     from corral.swarm import hub_configs
 
     hub_cfg, client_cfg = hub_configs(tmp, free_port())
     walls, totals, published, span = [], [], 0, 0.0
-    got = threading.Condition()
     count = [0]
+    want = [-1]
+    arrived = threading.Event()
 
     def on_msg(_k: str, _p: bytes) -> None:
-        with got:
-            count[0] += 1
-            got.notify_all()
+        count[0] += 1  # one callback thread: no lock needed
+        if count[0] == want[0]:
+            arrived.set()
 
     with ZenohBus(ZenohOptions(config_file=hub_cfg)) as hub:
         hub.subscribe(f"corral/{SWARM}/**", on_msg)
         for _ in range(repeats):
-            with got:
-                count[0] = 0
+            count[0], want[0] = 0, -1
+            arrived.clear()
             t0 = time.perf_counter()
             proc = subprocess.run(
                 _corral("replay", str(session), "--as-fast-as-possible", "--config",
-                        str(client_cfg)), cwd=ROOT, capture_output=True, text=True, timeout=120)
+                        str(client_cfg)), cwd=code, env=_env(code), capture_output=True,
+                text=True, timeout=120)
             totals.append(time.perf_counter() - t0)
             m = _DESCRIBE.search(proc.stdout)
             if proc.returncode != 0 or m is None:
@@ -492,12 +506,9 @@ def bench_replay_zenoh(session: Path, repeats: int, tmp: Path, what: str) -> dic
                                    f"{proc.stdout}{proc.stderr}")
             published, span = int(m.group(1)), float(m.group(2))
             walls.append(float(m.group(3)))
-            def arrived(n: int = published) -> bool:
-                return count[0] >= n
-
-            with got:  # the replay has ended: all it published is on its way or here
-                if not got.wait_for(arrived, timeout=10):
-                    raise RuntimeError(f"{what}: {published} published, {count[0]} received")
+            want[0] = published  # the replay has ended: all it published is on its way
+            if count[0] < published and not arrived.wait(10):
+                raise RuntimeError(f"{what}: {published} published, {count[0]} received")
     med, lo, hi = _spread(walls)
     return _row(what=what, messages=published, msg_s=published / med, x_realtime=span / med,
                 wall_s=med, wall_min_s=lo, wall_max_s=hi,

@@ -34,7 +34,7 @@ from typing import Final
 from agent import wire
 from agent.bus import Bus, Token
 from agent.errors import CorralError, SessionError, WireError
-from corral.scan import RawMessage, RawMetadata, RawScan, ScanStatus
+from corral.scan import RawChannel, RawMessage, RawMetadata, RawScan, ScanStatus
 from corral.session import METADATA_NAME, SessionMeta, corral_kind
 
 __all__ = ["ReplayError", "ReplayStats", "read_meta", "replay", "retarget"]
@@ -142,44 +142,56 @@ def replay(
     scan = RawScan(Path(path))
     stats = ReplayStats(scan.status)
     tokens: dict[str, Token] = {}
-    items = iter(scan)
-    first = next(items, None)  # a file that is not MCAP fails here, before any waiting
+    batches = scan.batches()
+    first = next(batches, [])  # a file that is not MCAP fails here, before any waiting
     if expect:
-        target = swarm or _recorded_swarm(first)
+        target = swarm or _recorded_swarm(first[0] if first else None)
         if target is None:
             raise ReplayError(f"{path}: no corral metadata to name the swarm; pass a swarm name")
         _wait_for_hellos(bus, target, expect, expect_timeout_s)
+    # per channel (by identity; the channel kept so that its id is not reused): its
+    # record kind (None: not a Corral channel) and the topic it is published on
+    routes: dict[int, tuple[RawChannel, str | None, str]] = {}
+    publish = bus.publish
+    published = 0
     t0: int | None = None
     t_last = 0
     start = time.perf_counter()
     try:
-        for msg in itertools.chain([first] if first is not None else [], items):
-            if stop.is_set():
-                break
-            if not isinstance(msg, RawMessage):
-                continue
-            kind = corral_kind(msg)
-            if kind is None:
-                stats.skipped += 1
-                continue
-            if kind not in UNTIMED_KINDS:
-                if t0 is None:
-                    t0 = msg.log_time
-                t_last = max(t_last, msg.log_time)
-                if speed is not None:
-                    delay = start + (msg.log_time - t0) / 1e9 / speed - time.perf_counter()
-                    if delay > 0 and stop.wait(delay):
-                        break
-            topic = retarget(msg.channel.topic, swarm)
-            if kind == "presence":
-                _liveliness(bus, topic, msg.data, tokens)
-                stats.liveliness += 1
-                continue
-            bus.publish(topic, msg.data)
-            stats.published += 1
-            if on_publish is not None:
-                on_publish(stats.published, msg)
+        for batch in itertools.chain([first], batches):
+            for msg in batch:
+                if stop.is_set():
+                    return stats
+                if not isinstance(msg, RawMessage):
+                    continue
+                channel = msg.channel
+                route = routes.get(id(channel))
+                if route is None or route[0] is not channel:
+                    route = routes[id(channel)] = (channel, corral_kind(msg),
+                                                   retarget(channel.topic, swarm))
+                kind, topic = route[1], route[2]
+                if kind is None:
+                    stats.skipped += 1
+                    continue
+                if kind not in UNTIMED_KINDS:
+                    if t0 is None:
+                        t0 = msg.log_time
+                    if msg.log_time > t_last:
+                        t_last = msg.log_time
+                    if speed is not None:
+                        delay = start + (msg.log_time - t0) / 1e9 / speed - time.perf_counter()
+                        if delay > 0 and stop.wait(delay):
+                            return stats
+                if kind == "presence":
+                    _liveliness(bus, topic, msg.data, tokens)
+                    stats.liveliness += 1
+                    continue
+                publish(topic, msg.data)
+                published += 1
+                if on_publish is not None:
+                    on_publish(published, msg)
     finally:
+        stats.published = published
         stats.wall_s = time.perf_counter() - start
         stats.span_s = (t_last - t0) / 1e9 if t0 is not None else 0.0
         for token in tokens.values():

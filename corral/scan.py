@@ -64,6 +64,7 @@ _DATA_END: Final = 0x0F
 
 _RECORD_HEAD: Final = struct.Struct("<BQ")  # opcode, length
 _MESSAGE_HEAD: Final = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_MESSAGE_AT: Final = struct.Struct("<BQHIQQ")  # a message record's both heads together
 _CHUNK_HEAD: Final = struct.Struct("<QQQI")  # start, end, uncompressed size and CRC
 _U16: Final = struct.Struct("<H")
 _U32: Final = struct.Struct("<I")
@@ -261,6 +262,13 @@ class RawScan:
         self._zstd = zstandard.ZstdDecompressor()
 
     def __iter__(self) -> Iterator[RawItem]:
+        for batch in self.batches():
+            yield from batch
+
+    def batches(self) -> Iterator[list[RawItem]]:
+        """The same items, a list at a time (a chunk's messages, or one metadata record or
+        message outside a chunk): what a reader that wants every item loops over, without
+        a generator's step per item."""
         try:
             stream = open(self.path, "rb")  # noqa: SIM115 (closed in the finally below)
         except OSError as exc:
@@ -270,7 +278,7 @@ class RawScan:
         finally:
             stream.close()
 
-    def _scan(self, stream: IO[bytes]) -> Iterator[RawItem]:
+    def _scan(self, stream: IO[bytes]) -> Iterator[list[RawItem]]:
         st = self.status
         st.size_bytes = stream.seek(0, io.SEEK_END)
         stream.seek(0)
@@ -324,9 +332,10 @@ class RawScan:
                 return
             st.bytes_used = stream.tell()
             if isinstance(item, list):
-                yield from item
+                if item:
+                    yield item
             elif item is not None:
-                yield item
+                yield [item]
 
     def _chunk(self, body: bytes) -> list[RawItem]:
         """The messages of a chunk record, or none if it is damaged (counted as such)."""
@@ -347,25 +356,29 @@ class RawScan:
         copied = False  # the maps are copied on a chunk's first schema or channel
         out: list[RawItem] = []
         append = out.append
-        head, message_head = _RECORD_HEAD.unpack_from, _MESSAGE_HEAD.unpack_from
+        head, message_at = _RECORD_HEAD.unpack_from, _MESSAGE_AT.unpack_from
+        new, message = tuple.__new__, RawMessage  # a named tuple without its __new__'s frame
         orphaned = 0
         i, size = 0, len(data)
+        last_whole = size - _MESSAGE_AT.size  # a message's head fits from here on
         while i < size:
-            opcode, length = head(data, i)
+            if i <= last_whole:  # the common case, a message: its two heads in one read
+                opcode, length, channel_id, sequence, log_time, publish_time = message_at(data, i)
+            else:
+                opcode, length = head(data, i)
             body = i + _RECORD_HEAD.size
             end = body + length
             if end > size:
                 raise _Damaged(f"record of {length} bytes runs past the end of its chunk")
             if opcode == _MESSAGE:
-                if length < _MESSAGE_HEAD.size:
+                if length < _MESSAGE_HEAD.size or i > last_whole:
                     raise _Damaged(f"message record of {length} bytes")
-                channel_id, sequence, log_time, publish_time = message_head(data, body)
                 channel = channels.get(channel_id)
                 if channel is None:
                     orphaned += 1
                 else:
-                    append(RawMessage(channel, log_time, publish_time, sequence,
-                                      data[body + _MESSAGE_HEAD.size:end]))
+                    append(new(message, (channel, log_time, publish_time, sequence,
+                                         data[body + _MESSAGE_HEAD.size:end])))
             elif opcode in (_SCHEMA, _CHANNEL):
                 if not copied:
                     schemas, channels, copied = dict(schemas), dict(channels), True
