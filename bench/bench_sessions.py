@@ -1,22 +1,25 @@
 """Recording and replay: recorder messages per second without loss; replay and
-``--verify`` speed over real time (targets: recorder >= 100k msg/s, replay >= 100x).
+``--verify`` speed over real time (targets: recorder >= 200k msg/s, replay of a lockstep
+session >= 200x).
 
 *recorder*: a real ``corral record`` process (a Zenoh client on loopback) records what a
 publisher process says under ``corral/paper/**``. The publisher is the Zenoh router the
 recorder connects to (one hop, as the swarm's hub is) and impersonates the clock and the
 agents: per step it waits for the recorder's hello, says the clock's ``trigger``, offers
 valid wire records (telemetry, leader states and beacons in a paper swarm's mix,
-pre-encoded by :func:`agent.wire.encode`) at a paced rate or as fast as it can, then every
+pre-encoded by :func:`agent.wire.encode`, put through zenoh-python publishers declared
+beforehand) at a paced rate or as fast as it can, then every
 follower's last telemetry and the clock's ``stop``, and watches the file until its footer
 is written. The file is read back: ``lost`` = sent - recorded, and ``intact`` says every
 topic holds exactly the bytes sent on it, in order. Publishers block rather than drop
-(reliable, ``CongestionControl.BLOCK``) and the recorder queues what it has not written
-yet, so a recorder that cannot keep up shows as back-pressure (``send_msg_s`` below the
-offered rate) or as ``lag_s`` (the file was finished that long after the last message was
-sent), not as loss. ``msg_s`` = recorded / (footer written - first message sent);
+(reliable, ``CongestionControl.BLOCK``) and what the recorder has not taken yet waits in
+Zenoh's buffers (bounded), so a recorder that cannot keep up shows as back-pressure
+(``send_msg_s`` below the offered rate) or as ``lag_s`` (the file was finished that long
+after the last message was sent), not as loss. ``msg_s`` = recorded / (footer written - first message sent);
 ``cpu_us_msg`` = the recorder process's CPU (all threads) per message recorded.
-*recorder loop, no bus* times :func:`corral.recorder.run_recorder` in this process on
-the in-memory bus with the whole run queued before it starts: its own ceiling.
+*recorder loop, no bus* times :func:`corral.recorder.run_recorder` in this process with
+no bus at all, the whole run handed to its subscription's callback at its hello: its own
+ceiling.
 
 *replay*: ``corral replay --as-fast-as-possible`` over Zenoh (a client of a router in this
 process that counts every message) and :func:`corral.replay.replay` on the in-memory bus
@@ -35,7 +38,13 @@ per message: less disturbed than wall time by a busy machine.
 *read_session*: :func:`corral.session.read_session`, what the summary, the report and
 verify read a session with (the scan, and every message decoded and validated).
 
-    python -m bench.bench_sessions [--quick]
+With ``--baseline DIR`` (a checkout of earlier code, :mod:`bench._baseline`) its
+``corral record`` runs right after this code's at each offered rate, fed by the same
+publisher, and its replay (over Zenoh and on the in-memory bus) beside this code's, of
+the same session files: rows say ``code`` this or baseline. Each row notes the 1-minute
+load average (``load1``) when it was measured: the machine is shared.
+
+    python -m bench.bench_sessions [--quick] [--baseline DIR]
 """
 
 from __future__ import annotations
@@ -57,6 +66,8 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any, Final
 
+from bench._baseline import call_in, check
+from bench._baseline import env as _env
 from bench._procs import cpu_s
 from corral.swarm import free_port
 
@@ -68,9 +79,9 @@ _POOL_TICKS: Final = 512  # ticks of distinct pre-encoded payloads, cycled
 HELLO_TIMEOUT_S: Final = 30.0
 DONE_TIMEOUT_S: Final = 60.0  # from the stop message to the footer
 #: every row has these columns (None where one does not apply), in this order
-COLUMNS: Final = ("what", "offered_msg_s", "messages", "lost", "intact", "msg_s", "send_msg_s",
+COLUMNS: Final = ("what", "code", "offered_msg_s", "messages", "lost", "intact", "msg_s", "send_msg_s",
                   "lag_s", "cpu_us_msg", "x_realtime", "wall_s", "wall_min_s", "wall_max_s",
-                  "wall_incl_startup_s")
+                  "wall_incl_startup_s", "load1")
 
 Traffic = list[tuple[str, bytes]]
 
@@ -244,16 +255,16 @@ class _Lines:
 
 
 @contextlib.contextmanager
-def _child(argv: Sequence[str], log: Path | None = None,
-           stdin: bool = False) -> Iterator[subprocess.Popen[str]]:
+def _child(argv: Sequence[str], log: Path | None = None, stdin: bool = False,
+           code: Path = ROOT) -> Iterator[subprocess.Popen[str]]:
     """A child process in ROOT, its output in ``log`` (else piped). On the way out its
     stdin is closed and it gets 5 s to end; one still running then is killed."""
     out: Any = subprocess.PIPE if log is None else open(log, "w")  # noqa: SIM115
     try:
-        proc = subprocess.Popen(list(argv), cwd=ROOT, text=True, stdout=out,
+        proc = subprocess.Popen(list(argv), cwd=code, text=True, stdout=out,
                                 stderr=subprocess.STDOUT if log else None,
                                 stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
-                                env=dict(os.environ, PYTHONUNBUFFERED="1"))
+                                env=_env(code))
         try:
             yield proc
         finally:
@@ -272,15 +283,6 @@ def _child(argv: Sequence[str], log: Path | None = None,
 
 def _corral(*args: str) -> list[str]:
     return [sys.executable, "-m", "corral", *args]
-
-
-def _env(code: Path) -> dict[str, str]:
-    """The environment of a child running the checkout ``code`` (this one, or a
-    baseline's, first on the path; the same interpreter and packages)."""
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    if code != ROOT:
-        env["PYTHONPATH"] = str(code)
-    return env
 
 
 # ------------------------------------------------------------------ recorder
@@ -305,11 +307,13 @@ def _read_back(path: Path, pool: Traffic, last: Traffic, pooled: int) -> tuple[i
     return sum(map(len, got.values())), scan.status.complete and got == sent
 
 
-def bench_recorder(quick: bool, tmp: Path) -> list[dict[str, Any]]:
-    """One ``corral record`` per offered rate (see the module docstring), then a row
-    with the highest rate it kept up with: nothing lost, the bytes intact, the publisher
-    not held back (>= 95 % of the rate) and the file finished < 0.5 s after the last
-    message; and the best ``msg_s`` of a lossless step."""
+def bench_recorder(quick: bool, tmp: Path, baseline: Path | None = None) -> list[dict[str, Any]]:
+    """One ``corral record`` per offered rate (see the module docstring) -- with
+    ``baseline``, that checkout's right after this one's at each rate, fed by the same
+    publisher -- then per code a row with the highest rate it kept up with: nothing
+    lost, the bytes intact, the publisher not held back (>= 95 % of the rate) and the
+    file finished < 0.5 s after the last message; and the best ``msg_s`` of a lossless
+    step."""
     from agent.scenario import load_scenario
     from corral.swarm import hub_configs
 
@@ -318,8 +322,9 @@ def bench_recorder(quick: bool, tmp: Path) -> list[dict[str, Any]]:
     hub_cfg, client_cfg = hub_configs(tmp, free_port())
     steps: list[int | None] = [10_000, 30_000, 100_000, None]
     if not quick:
-        steps.insert(3, 200_000)
+        steps[3:3] = [200_000, 300_000]
     count, max_s = (100_000, 1.0) if quick else (300_000, 3.0)
+    codes = [("this", ROOT)] + ([("baseline", baseline)] if baseline is not None else [])
     rows = []
     pub_argv = [sys.executable, "-c", "import sys; from bench.bench_sessions import "
                 "_publisher; _publisher(sys.argv[1], int(sys.argv[2]))", str(hub_cfg),
@@ -329,40 +334,45 @@ def bench_recorder(quick: bool, tmp: Path) -> list[dict[str, Any]]:
         lines = _Lines(pub.stdout)
         lines.next(30.0, "publisher start")
         for rate in steps:
-            name = f"rec-{rate or 'afap'}"
-            out, log = tmp / f"{name}.mcap", tmp / f"{name}.log"
-            t_start = time.monotonic()
-            with _child(_corral("record", str(PAPER), "--out", str(out), "--config",
-                                str(client_cfg)), log=log) as rec:
-                pub.stdin.write(json.dumps({"rate": rate, "count": count, "max_s": max_s,
-                                            "out": str(out)}) + "\n")
-                pub.stdin.flush()
-                lines.next(HELLO_TIMEOUT_S + 10, name)
-                cpu0 = cpu_s(rec.pid)  # up and idle (saying hello): start-up left out
-                pub.stdin.write("go\n")
-                pub.stdin.flush()
-                res = lines.next(max_s + DONE_TIMEOUT_S + 10, name)
-                cpu = cpu_s(rec.pid) - cpu0
-                code = rec.wait(timeout=30)
-            text = log.read_text()
-            m = re.search(r"recorder: (\d+) messages written, (\d+) rejected", text)
-            if code != 0 or m is None or int(m.group(2)):
-                raise RuntimeError(f"corral record exited with {code}: {text[-500:]}")
-            recorded, intact = _read_back(out, pool, last, int(res["pooled"]))
-            out.unlink()
-            sent, span = int(res["sent"]), res["t_done"] - res["t_first"]
-            rows.append(_row(
-                what="recorder" if rate else "recorder afap", offered_msg_s=rate,
-                messages=sent, lost=sent - recorded, intact=intact, msg_s=recorded / span,
-                send_msg_s=sent / (res["t_last"] - res["t_first"]),
-                lag_s=res["t_done"] - res["t_last"], cpu_us_msg=1e6 * cpu / max(recorded, 1),
-                wall_s=span, wall_incl_startup_s=res["t_done"] - t_start))
-    kept = [r["offered_msg_s"] for r in rows if r["offered_msg_s"] and r["lost"] == 0
-            and r["intact"] and r["send_msg_s"] >= 0.95 * r["offered_msg_s"]
-            and r["lag_s"] < 0.5]
-    lossless = [r["msg_s"] for r in rows if r["lost"] == 0 and r["intact"]]
-    rows.append(_row(what="recorder max lossless", offered_msg_s=max(kept, default=None),
-                     msg_s=max(lossless, default=None)))
+            for label, code in codes:
+                name = f"rec-{label}-{rate or 'afap'}"
+                out, log = tmp / f"{name}.mcap", tmp / f"{name}.log"
+                t_start = time.monotonic()
+                with _child(_corral("record", str(PAPER), "--out", str(out), "--config",
+                                    str(client_cfg)), log=log, code=code) as rec:
+                    pub.stdin.write(json.dumps({"rate": rate, "count": count, "max_s": max_s,
+                                                "out": str(out)}) + "\n")
+                    pub.stdin.flush()
+                    lines.next(HELLO_TIMEOUT_S + 10, name)
+                    cpu0 = cpu_s(rec.pid)  # up and idle (saying hello): start-up left out
+                    load1 = os.getloadavg()[0]
+                    pub.stdin.write("go\n")
+                    pub.stdin.flush()
+                    res = lines.next(max_s + DONE_TIMEOUT_S + 10, name)
+                    cpu = cpu_s(rec.pid) - cpu0
+                    status = rec.wait(timeout=30)
+                text = log.read_text()
+                m = re.search(r"recorder: (\d+) messages written, (\d+) rejected", text)
+                if status != 0 or m is None or int(m.group(2)):
+                    raise RuntimeError(f"corral record exited with {status}: {text[-500:]}")
+                recorded, intact = _read_back(out, pool, last, int(res["pooled"]))
+                out.unlink()
+                sent, span = int(res["sent"]), res["t_done"] - res["t_first"]
+                rows.append(_row(
+                    what="recorder" if rate else "recorder afap", code=label,
+                    offered_msg_s=rate, messages=sent, lost=sent - recorded, intact=intact,
+                    msg_s=recorded / span, send_msg_s=sent / (res["t_last"] - res["t_first"]),
+                    lag_s=res["t_done"] - res["t_last"], cpu_us_msg=1e6 * cpu / max(recorded, 1),
+                    wall_s=span, wall_incl_startup_s=res["t_done"] - t_start, load1=load1))
+    for label, _code in codes:
+        mine = [r for r in rows if r["code"] == label]
+        kept = [r["offered_msg_s"] for r in mine if r["offered_msg_s"] and r["lost"] == 0
+                and r["intact"] and r["send_msg_s"] >= 0.95 * r["offered_msg_s"]
+                and r["lag_s"] < 0.5]
+        lossless = [r["msg_s"] for r in mine if r["lost"] == 0 and r["intact"]]
+        rows.append(_row(what="recorder max lossless", code=label,
+                         offered_msg_s=max(kept, default=None),
+                         msg_s=max(lossless, default=None)))
     return rows
 
 
@@ -429,9 +439,16 @@ def bench_recorder_loop(quick: bool, tmp: Path) -> dict[str, Any]:
         cpus.append(end_cpu - bus.started[1])
         out.unlink()
     med = statistics.median(walls)
-    return _row(what="recorder loop, no bus", messages=len(script), lost=0,
+    return _row(what="recorder loop, no bus", code="this", messages=len(script), lost=0,
                 msg_s=len(script) / med, cpu_us_msg=1e6 * statistics.median(cpus) / len(script),
-                wall_s=med, wall_min_s=min(walls), wall_max_s=max(walls))
+                wall_s=med, wall_min_s=min(walls), wall_max_s=max(walls),
+                load1=os.getloadavg()[0])
+
+
+def _loop_row(quick: bool) -> dict[str, Any]:
+    """:func:`bench_recorder_loop` in a directory of its own (for :func:`call_in`)."""
+    with tempfile.TemporaryDirectory(prefix="corral-bench-loop-") as d:
+        return bench_recorder_loop(quick, Path(d))
 
 
 # ------------------------------------------------------------------ replay, verify
@@ -441,7 +458,9 @@ def _spread(values: list[float]) -> tuple[float, float, float]:
     return statistics.median(values), min(values), max(values)
 
 
-def bench_replay_memory(session: Path, repeats: int, what: str) -> dict[str, Any]:
+def bench_replay_memory(session: Path | str, repeats: int, what: str) -> dict[str, Any]:
+    """:func:`corral.replay.replay` on the in-memory bus (a subscriber counting), in
+    this thread: wall and CPU time per message."""
     from agent.bus import MemoryBus
     from corral.replay import replay
 
@@ -462,9 +481,9 @@ def bench_replay_memory(session: Path, repeats: int, what: str) -> dict[str, Any
         walls.append(stats.wall_s)
         published, span = stats.published, stats.span_s
     med, lo, hi = _spread(walls)
-    return _row(what=what, messages=published, msg_s=published / med, x_realtime=span / med,
-                cpu_us_msg=1e6 * statistics.median(cpus) / published, wall_s=med,
-                wall_min_s=lo, wall_max_s=hi)
+    return _row(what=what, code="this", messages=published, msg_s=published / med,
+                x_realtime=span / med, cpu_us_msg=1e6 * statistics.median(cpus) / published,
+                wall_s=med, wall_min_s=lo, wall_max_s=hi, load1=os.getloadavg()[0])
 
 
 _DESCRIBE: Final = re.compile(r"replayed (\d+) messages .*\(([\d.]+) s of session\) in ([\d.]+) s")
@@ -510,9 +529,10 @@ def bench_replay_zenoh(session: Path, repeats: int, tmp: Path, what: str,
             if count[0] < published and not arrived.wait(10):
                 raise RuntimeError(f"{what}: {published} published, {count[0]} received")
     med, lo, hi = _spread(walls)
-    return _row(what=what, messages=published, msg_s=published / med, x_realtime=span / med,
-                wall_s=med, wall_min_s=lo, wall_max_s=hi,
-                wall_incl_startup_s=statistics.median(totals))
+    return _row(what=what, code="this" if code == ROOT else "baseline", messages=published,
+                msg_s=published / med, x_realtime=span / med, wall_s=med, wall_min_s=lo,
+                wall_max_s=hi, wall_incl_startup_s=statistics.median(totals),
+                load1=os.getloadavg()[0])
 
 
 def bench_verify(session: Path, repeats: int, what: str) -> dict[str, Any]:
@@ -567,21 +587,30 @@ def _session(tmp: Path, name: str, argv: list[str]) -> Path:
     return out / "session.mcap"
 
 
-def run(quick: bool) -> list[dict[str, Any]]:
+def run(quick: bool, baseline: Path | None = None) -> list[dict[str, Any]]:
     """The section's rows (see the module docstring); quick: shorter steps, one repeat,
-    no lockstep swarm."""
+    no lockstep swarm. ``baseline``: a checkout of earlier code (:mod:`bench._baseline`)
+    whose recorder and replay are measured beside this code's, turn about."""
     repeats = 1 if quick else 3
+    here = Path(__file__)
     with tempfile.TemporaryDirectory(prefix="corral-bench-sessions-") as d:
         tmp = Path(d)
-        rows = bench_recorder(quick, tmp)
+        rows = bench_recorder(quick, tmp, baseline)
         rows.append(bench_recorder_loop(quick, tmp))
+        if baseline is not None:
+            rows.append(call_in(baseline, here, "_loop_row", quick) | {"code": "baseline"})
         sessions = {"sim": _session(tmp, "sim", ["sim", str(PAPER)])}
         if not quick:
             sessions["lockstep"] = _session(tmp, "lockstep",
                                             ["swarm", str(PAPER), "--clock", "lockstep"])
         for name, path in sessions.items():
-            rows.append(bench_replay_zenoh(path, repeats, tmp, f"replay zenoh afap {name}"))
+            for code in [ROOT] + ([baseline] if baseline is not None else []):
+                rows.append(bench_replay_zenoh(path, repeats, tmp, f"replay zenoh afap {name}",
+                                               code))
             rows.append(bench_replay_memory(path, repeats, f"replay memory afap {name}"))
+            if baseline is not None:
+                rows.append(call_in(baseline, here, "bench_replay_memory", str(path), repeats,
+                                    f"replay memory afap {name}") | {"code": "baseline"})
             rows.append(bench_verify(path, repeats, f"verify {name}"))
             rows.append(bench_read(path, repeats, f"read_session {name}"))
     return rows
@@ -590,8 +619,11 @@ def run(quick: bool) -> list[dict[str, Any]]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.bench_sessions")
     ap.add_argument("--quick", action="store_true", help="shorter steps, one repeat")
+    ap.add_argument("--baseline", type=Path, metavar="DIR", help="a checkout of earlier code "
+                    "to measure beside this one (git archive COMMIT | tar -x -C DIR)")
     args = ap.parse_args(argv)
-    for r in run(args.quick):
+    baseline = check(args.baseline) if args.baseline is not None else None
+    for r in run(args.quick, baseline):
         print({k: round(v, 4) if isinstance(v, float) else v for k, v in r.items()
                if v is not None})
     return 0
