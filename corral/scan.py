@@ -19,8 +19,9 @@ unparsed. That is what made reading several times faster than the package's
 ``StreamReader``, which reads every field through a stream object and parses every
 index. ``tests/unit/test_scan.py`` checks what the scan gives against the package's own
 readers, for Corral's files and for files of other writers (lz4, uncompressed, messages
-outside chunks). The ``mcap`` package is still what writes files
-(:class:`corral.session.SessionWriter`, :class:`corral.session.RawWriter`).
+outside chunks). Files are written by foxglove-sdk's writer
+(:class:`corral.session.SessionWriter`) and the ``mcap`` package's
+(:class:`corral.session.RawWriter`).
 """
 
 from __future__ import annotations
