@@ -21,6 +21,7 @@ about that much. :func:`read_session` reads such a file: every complete chunk.
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import json
 import math
@@ -59,6 +60,9 @@ METADATA_NAME: Final = "corral"
 FORMAT_VERSION: Final = "1"
 CLOCKS: Final = ("sim", "lockstep", "realtime")
 _KIND_OF_SCHEMA: Final[dict[str, str]] = wire.KIND_OF_SCHEMA
+#: what foxglove-sdk's writer raises when the file cannot be written (FoxgloveError is a
+#: RuntimeError)
+_WRITE_ERRORS: Final = (OSError, RuntimeError)
 
 
 def corral_kind(msg: RawMessage) -> str | None:
@@ -171,6 +175,10 @@ class SessionWriter:
     is stored with ``log_time`` = ``publish_time`` = ``stamp_ns`` and a per-channel
     ``sequence`` from 1 (the SDK numbers them); the header's library is the SDK's.
 
+    A file that cannot be written (a full disk) fails the next :meth:`flush` -- at most
+    ``flush_interval_s`` of writes later -- or :meth:`close` with :class:`SessionError`:
+    the SDK's ``log`` reports a failed write only in its log.
+
     Not thread-safe: one thread owns the writer. ``write`` never blocks on anything
     but the file.
     """
@@ -202,8 +210,9 @@ class SessionWriter:
         try:
             self._writer.write_metadata(METADATA_NAME, entries)
             self._writer.flush()
-        except OSError as exc:
-            self._writer.close()
+        except _WRITE_ERRORS as exc:
+            with contextlib.suppress(*_WRITE_ERRORS):
+                self._writer.close()
             raise SessionError(f"{self.path}: cannot write session header: {exc}") from None
         self._schemas: dict[str, foxglove.Schema] = {}
         self._channels: dict[str, tuple[BaseChannel, str]] = {}
@@ -264,7 +273,7 @@ class SessionWriter:
             raise SessionError(f"{self.path}: session writer is closed")
         try:
             self._writer.flush()
-        except OSError as exc:
+        except _WRITE_ERRORS as exc:
             raise SessionError(f"{self.path}: cannot flush session file: {exc}") from None
         self._last_flush = self._monotonic()
 
@@ -275,7 +284,7 @@ class SessionWriter:
         self._state = _State.CLOSED
         try:
             self._writer.close()
-        except OSError as exc:
+        except _WRITE_ERRORS as exc:
             raise SessionError(f"{self.path}: cannot finish session file: {exc}") from None
 
 

@@ -122,6 +122,13 @@ def test_write_after_close_is_an_error(tmp_path: Path) -> None:
         out.write_record("s1", RECORDS[0])
 
 
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full")
+def test_a_file_that_cannot_be_written_is_a_session_error() -> None:
+    """The SDK's writer raises FoxgloveError (a RuntimeError): said as a SessionError."""
+    with pytest.raises(SessionError, match="/dev/full: cannot write session header"):
+        SessionWriter("/dev/full", metadata=META)
+
+
 def test_bad_meta_is_rejected() -> None:
     with pytest.raises(SessionError, match="clock"):
         SessionMeta(swarm="s", clock="wall", scenario={}, followers=(), leaders=(),
