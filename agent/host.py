@@ -40,7 +40,7 @@ from agent.synthesis import Gains, synthesise_follower
 from agent.topology import graphs_in_use
 from agent.wire import Ack, AckPhase, Dims, Record, encode, key
 
-__all__ = ["JOIN_WAIT_S", "LOOKAHEAD", "Host", "RunStats", "receivers_of", "senders_of"]
+__all__ = ["JOIN_WAIT_S", "LOOKAHEAD", "Host", "RunStats", "check_agent_ids", "receivers_of", "senders_of"]
 
 _log = logging.getLogger("corral.runtime")
 
@@ -50,6 +50,18 @@ JOIN_WAIT_S = 0.2
 #: window, agent.lockstep): about the most records of one sender an inbox holds
 LOOKAHEAD = 8
 
+
+def check_agent_ids(sc: Scenario, ids: Sequence[str]) -> None:
+    """Raise :class:`CorralError` unless every id in ``ids`` names an agent of ``sc``, once."""
+    agents = set(sc.follower_ids) | set(sc.leader_ids)
+    for a in ids:
+        if a not in agents:
+            raise CorralError(f"--id {a}: not an agent of {sc.source} (followers "
+                              f"{', '.join(sc.follower_ids)}; leaders "
+                              f"{', '.join(sc.leader_ids)})")
+    twice = sorted({a for a in ids if list(ids).count(a) > 1})
+    if twice:
+        raise CorralError(f"--id {twice[0]}: given twice")
 
 @dataclass
 class RunStats:
@@ -94,15 +106,7 @@ class Host:
     def __init__(self, sc: Scenario, ids: Sequence[str], bus: Bus,
                  plants: Mapping[str, str] | None = None, clock: str = "lockstep",
                  speed: float | None = None) -> None:
-        agents = set(sc.follower_ids) | set(sc.leader_ids)
-        for a in ids:
-            if a not in agents:
-                raise CorralError(f"--id {a}: not an agent of {sc.source} (followers "
-                                  f"{', '.join(sc.follower_ids)}; leaders "
-                                  f"{', '.join(sc.leader_ids)})")
-        if len(set(ids)) != len(ids):
-            raise CorralError(f"--id: {', '.join(sorted(a for a in ids if list(ids).count(a) > 1))} "
-                              f"given twice")
+        check_agent_ids(sc, ids)
         self.sc, self.bus, self.clock, self.speed = sc, bus, clock, speed
         self.swarm = sc.swarm
         hosted = set(ids)
@@ -118,7 +122,7 @@ class Host:
         #: what each hosted agent hears and who hears it
         self.senders = {f: sends[f] for f in self.followers}
         self.receivers = {a: recvs[a] for a in self.ids}
-        remote = agents - hosted
+        remote = (set(sc.follower_ids) | set(sc.leader_ids)) - hosted
         self.remote_senders = {s for f in self.followers for s in sends[f]} & remote
         self.remote_receivers = {r for a in self.ids for r in recvs[a]} & remote
         #: follower -> the followers that hear it (the union of the graphs)

@@ -187,15 +187,9 @@ def _agent_ids(args: argparse.Namespace, sc: Scenario) -> list[str]:
     ids = list(args.id or []) + [a for item in args.ids or [] for a in item.split(",") if a]
     if not ids:
         raise CorralError("expected --id ID (repeatable) or --ids ID,ID,...")
-    agents = set(sc.follower_ids) | set(sc.leader_ids)
-    for a in ids:
-        if a not in agents:
-            raise CorralError(f"--id {a}: not an agent of {sc.source} (followers "
-                              f"{', '.join(sc.follower_ids)}; leaders "
-                              f"{', '.join(sc.leader_ids)})")
-    twice = sorted({a for a in ids if ids.count(a) > 1})
-    if twice:
-        raise CorralError(f"--id {twice[0]}: given twice")
+    from agent.host import check_agent_ids
+
+    check_agent_ids(sc, ids)
     return ids
 
 
