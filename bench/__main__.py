@@ -200,10 +200,10 @@ def bench_realtime(quick: bool, baseline: Path | None = None) -> list[dict[str, 
                  key="miss_rate") for hosts in ("auto", "per-agent")]
 
 
-def bench_latency(quick: bool) -> list[dict[str, Any]]:
-    from bench.bench_latency import run
+def bench_latency(quick: bool, baseline: Path | None = None) -> list[dict[str, Any]]:
+    from bench.bench_latency import run_with_baseline
 
-    return run(1000, 1) if quick else run(3000, 3)
+    return run_with_baseline(1000, 1, baseline) if quick else run_with_baseline(3000, 3, baseline)
 
 
 def bench_realtime_capacity(quick: bool, baseline: Path | None = None) -> list[dict[str, Any]]:
@@ -241,10 +241,10 @@ def bench_costs(quick: bool) -> list[dict[str, Any]]:
     return run(quick)
 
 
-def bench_sessions(quick: bool) -> list[dict[str, Any]]:
+def bench_sessions(quick: bool, baseline: Path | None = None) -> list[dict[str, Any]]:
     from bench.bench_sessions import run
 
-    return run(quick)
+    return run(quick, baseline)
 
 
 def bench_safety(quick: bool) -> list[dict[str, Any]]:
@@ -260,7 +260,7 @@ def bench_sweep(quick: bool) -> list[dict[str, Any]]:
 
 
 #: the sections that can run a baseline of earlier code (``--baseline DIR``) beside theirs
-_WITH_BASELINE = ("lockstep", "realtime", "realtime_capacity")
+_WITH_BASELINE = ("latency", "lockstep", "realtime", "realtime_capacity", "sessions")
 SECTIONS: dict[str, Callable[..., list[dict[str, Any]]]] = {
     "costs": bench_costs,
     "latency": bench_latency,
