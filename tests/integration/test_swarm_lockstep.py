@@ -38,10 +38,13 @@ def _assert_same(a: dict[str, list[dict]], b: dict[str, list[dict]]) -> None:  #
             for field, vx in x.items():
                 vy = y[field]
                 if isinstance(vx, list):
-                    np.testing.assert_allclose(vx, vy, rtol=0, atol=1e-9, err_msg=f"{topic} {field}")
+                    np.testing.assert_allclose(vx, vy, rtol=0, atol=1e-9,
+                                               err_msg=f"{topic} tick {x['tick']} {field}")
                 elif isinstance(vx, dict):
                     assert vx.keys() == vy.keys(), topic
-                    np.testing.assert_allclose(list(vx.values()), list(vy.values()), atol=1e-9)
+                    np.testing.assert_allclose(list(vx.values()), list(vy.values()), atol=1e-9,
+                                               err_msg=f"{topic} tick {x['tick']} {field} {vx} "
+                                                       f"against {vy}")
                 else:
                     assert vx == vy, (topic, field, vx, vy)
 
