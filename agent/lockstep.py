@@ -140,9 +140,17 @@ class _Lockstep:
         if changed:
             self._deps()
 
-    def _done(self, a: str) -> bool:
+    def _done(self, a: str, period: int | None = None) -> bool:
+        """Whether ``a`` said done -- with ``period``: and said nothing of that period,
+        having run its last before it (its done names how many periods it ran; what it
+        said of them may still be on its way, behind the done)."""
         ack = self.inbox.acks.get(a)
-        return ack is not None and ack.phase == "done"
+        if ack is None or ack.phase != "done":
+            return False
+        m = self.members.get(a)
+        if period is None or m is None or m.since < 0:
+            return True
+        return period >= m.since + ack.tick
 
     # -- what period k needs ----------------------------------------------------------
 
@@ -174,7 +182,7 @@ class _Lockstep:
                 first = inbox.first_leader.get(j)
                 if ls is not None:
                     states.append(ls)
-                elif self._done(j):
+                elif self._done(j, k):
                     pass
                 elif m.complete or (first is not None and k >= first):
                     needs.leaders.add((j, k))
@@ -189,7 +197,7 @@ class _Lockstep:
                 if b is not None:
                     if heard != 1:
                         hear.append(b)
-                elif not self._done(j):
+                elif not self._done(j, k):
                     needs.beacons.add((j, 1))
                 continue
             first_t = inbox.first_tele.get(j)
@@ -200,7 +208,7 @@ class _Lockstep:
             if m.complete or k - 1 >= first_t[0]:  # type: ignore[index]
                 q = inbox.named.get(j, {}).get(k - 1)
                 if q is None:
-                    if not self._done(j):
+                    if not self._done(j, k - 1):
                         needs.telemetry.add((j, k - 1))
                     continue
                 if q == heard or q == 0:
