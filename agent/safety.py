@@ -25,6 +25,9 @@ condition and why it is sufficient.
 
 Pure numpy (and DAQP); no state between calls. Nothing here reads the clock: pose ages
 come in.
+
+Over ~400 lines as one concept: the filter's QP, whose rows (first order, stale discs,
+second order, fence, input limits) share one layout and one solve.
 """
 
 from __future__ import annotations

@@ -17,6 +17,9 @@ Crash safety: the metadata is written and flushed before any message, chunks are
 small, and :meth:`SessionWriter.write` closes the chunk in progress and flushes the
 file once ``flush_interval_s`` has passed, so a recorder killed with SIGKILL loses
 about that much. :func:`read_session` reads such a file: every complete chunk.
+
+Over ~400 lines as one concept: the session file format, written and read in one place
+so that both ends agree on it.
 """
 
 from __future__ import annotations

@@ -32,6 +32,9 @@ recorded ones -- and the report says how events and inputs would have changed.
 
 This module re-runs and compares (and holds the report); :mod:`corral._verify_inputs`
 says what each period's inputs were, or may have been.
+
+Over ~400 lines as one concept: re-running the controllers against a session and
+reporting where they differ (what each period's inputs were: :mod:`corral._verify_inputs`).
 """
 
 from __future__ import annotations

@@ -47,6 +47,9 @@ Threading: a :class:`Multirotor` is not thread-safe; one owner calls it.
 One concept, the model, though over 400 lines: its parameters (validated, with units), its
 setpoints and state, and the step that integrates them (lags, bias, wind, limits, ground);
 the fitted presets are :mod:`sim_plant._tracking`'s.
+
+Over ~400 lines as one concept: one airframe's state and step; the frames, limits and
+response shaping above are parts of that step.
 """
 
 from __future__ import annotations
