@@ -24,6 +24,7 @@ from msgspec import Meta
 ID_PATTERN: Final = r"^[A-Za-z][A-Za-z0-9_\-]{0,63}$(?!\n)"
 ID_TEXT: Final = "an id (a letter, then letters, digits, _ or -)"
 Id = Annotated[str, Meta(pattern=ID_PATTERN)]
+_ID_RE: Final = re.compile(ID_PATTERN)
 Positive = Annotated[float, Meta(gt=0)]
 NonNegative = Annotated[float, Meta(ge=0)]
 Pair = tuple[float, float]
@@ -114,3 +115,10 @@ def _failing(doc: Any, mapping: Any, check: Callable[[Any], object], at: str) ->
             if str(exc).partition(" - at ")[2] == at:
                 return key
     return msgspec.UNSET
+
+
+def checked_id(value: str, field: str, error: type[Exception]) -> str:
+    """``value`` if it is an id, else ``error`` naming ``field``."""
+    if not _ID_RE.match(value):
+        raise error(f"{field}: expected an agent id, found {value!r}")
+    return value

@@ -18,7 +18,7 @@ from __future__ import annotations
 import enum
 import math
 from collections.abc import Iterator, Mapping
-from typing import Annotated, Any, Final
+from typing import TYPE_CHECKING, Annotated, Any, Final, Literal
 
 import numpy as np
 from msgspec import Meta
@@ -26,8 +26,9 @@ from msgspec import Meta
 from agent._validation import NonNegative, Pair, Positive, Table, one_of, said, says
 
 __all__ = [  # noqa: RUF022 (plain sorted())
-    "FLYING", "GeofenceSpec", "INPUT_COMPONENTS", "Lifecycle", "ONLY_BY", "STATE_COMPONENTS",
-    "TRANSITIONS", "VehicleSpec", "wall_limit_s",
+    "FLYING", "GeofenceSpec", "INPUT_COMPONENTS", "LIFECYCLE_STATES", "Lifecycle",
+    "LifecycleState", "ONLY_BY", "STATE_COMPONENTS", "TRANSITIONS", "VehicleSpec",
+    "wall_limit_s",
 ]
 
 
@@ -42,6 +43,14 @@ class Lifecycle(enum.Enum):
     HOLDING = "holding"
     LANDING = "landing"
     DONE = "done"
+
+
+#: the states' names, in flight order; ``LifecycleState``: one of them (records' field type)
+LIFECYCLE_STATES: Final = tuple(s.value for s in Lifecycle)
+if TYPE_CHECKING:  # to mypy a str; msgspec checks it against the enum's values
+    LifecycleState = str
+else:
+    LifecycleState = Literal[LIFECYCLE_STATES]
 
 
 #: state -> the states a bridge may go to from it

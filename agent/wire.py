@@ -17,14 +17,14 @@ import functools
 import math
 import re
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Final, Literal, get_args
+from typing import Annotated, Any, ClassVar, Final, Literal, get_args
 
 import msgspec
 from msgspec import Meta
 
-from agent._validation import ID_PATTERN, Id, explain, said, says
+from agent._validation import ID_PATTERN, Id, checked_id, explain, said, says
 from agent.errors import WireError
-from agent.vehicle import Lifecycle as _Lifecycle
+from agent.vehicle import LIFECYCLE_STATES, LifecycleState
 
 __all__ = [  # noqa: RUF022 (plain sorted())
     "ACK_PHASES", "Ack", "AckPhase", "Action", "Beacon", "CLOCK_PHASES", "COMMAND_ACTIONS",
@@ -37,7 +37,6 @@ __all__ = [  # noqa: RUF022 (plain sorted())
 
 SCHEMA_VERSION: Final = 1
 MAX_PAYLOAD_BYTES: Final = 64 * 1024
-_ID_RE: Final = re.compile(ID_PATTERN)
 
 
 @dataclass(frozen=True, slots=True)
@@ -61,11 +60,6 @@ ClockPhase = Literal["trigger", "update", "start", "stop"]
 AckPhase = Literal["hello", "trigger", "done", "join"]
 EventKind = Literal["fence", "failsafe", "command", "warning", "statustext", "exit"]
 Action = Literal["land", "hold", "kill", "resume"]
-LIFECYCLE_STATES: Final = tuple(s.value for s in _Lifecycle)  # agent.vehicle's, in flight order
-if TYPE_CHECKING:  # to mypy a str; msgspec checks it against the enum's values
-    LifecycleState = str
-else:
-    LifecycleState = Literal[LIFECYCLE_STATES]
 TRIGGER_REASONS: Final[tuple[Reason, ...]] = get_args(Reason)
 CLOCK_PHASES: Final[tuple[ClockPhase, ...]] = get_args(ClockPhase)
 ACK_PHASES: Final[tuple[AckPhase, ...]] = get_args(AckPhase)
@@ -299,9 +293,7 @@ _KEY_KINDS: Final = {k: "agent_id" in t.__struct_fields__ for k, t in _TYPES.ite
 
 
 def _ident(value: str, field: str) -> str:
-    if not _ID_RE.match(value):
-        raise WireError(f"{field}: expected an agent id, found {value!r}")
-    return value
+    return checked_id(value, field, WireError)
 
 
 def key(swarm: str, kind: str, agent_id: str | None = None) -> str:
