@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import copy
 import tomllib
+from pathlib import Path
 from typing import Any
 
 from agent.errors import ScenarioError
 
-__all__ = ["apply_overrides", "parse_override"]
+__all__ = ["apply_overrides", "parse_override", "read_scenario_file"]
 
 
 def parse_override(text: str) -> tuple[str, Any]:
@@ -39,3 +40,17 @@ def apply_overrides(raw: dict[str, Any], overrides: list[tuple[str, Any]]) -> di
                 raise ScenarioError(f"--set {key}: {part!r} is not a table")
         node[last] = value
     return out
+
+
+def read_scenario_file(path: str | Path) -> dict[str, Any]:
+    """A scenario file's TOML as a dict; raises ScenarioError (one line)."""
+    src = str(path)
+    try:
+        raw = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ScenarioError(f"{src}: no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{src}: cannot read: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{src}: not valid TOML: {exc}") from None
+    return raw

@@ -14,7 +14,6 @@ from __future__ import annotations
 import functools
 import math
 import re
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,7 +37,7 @@ from agent._validation import (
     says,
 )
 from agent.errors import ScenarioError
-from agent.overrides import apply_overrides, parse_override
+from agent.overrides import apply_overrides, parse_override, read_scenario_file
 from agent.vehicle import GeofenceSpec, VehicleSpec
 
 __all__ = [
@@ -171,15 +170,7 @@ class Scenario(_File, frozen=True, kw_only=True):
 
 def load_scenario(path: str | Path, overrides: list[str] | None = None) -> Scenario:
     """Load, override and validate a scenario file; raises ScenarioError."""
-    src = str(path)
-    try:
-        raw = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ScenarioError(f"{src}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{src}: cannot read: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{src}: not valid TOML: {exc}") from None
+    src, raw = str(path), read_scenario_file(path)
     parsed = [parse_override(o) for o in overrides or []]
     return scenario_from_dict(apply_overrides(raw, parsed), src)
 

@@ -28,14 +28,13 @@ import os
 import signal
 import threading
 import time
-import tomllib
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agent.errors import CorralError, ScenarioError
-from agent.overrides import apply_overrides, parse_override
+from agent.errors import CorralError
+from agent.overrides import apply_overrides, parse_override, read_scenario_file
 from agent.scenario import scenario_from_dict
 from corral._sweep_axes import (
     Axis,
@@ -224,15 +223,7 @@ class _Bar:
 
 def _base(scenario: str | Path, sets: Sequence[str], duration: float | None
           ) -> tuple[dict[str, Any], str]:
-    src = str(scenario)
-    try:
-        raw = tomllib.loads(Path(scenario).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ScenarioError(f"{src}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{src}: cannot read: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{src}: not valid TOML: {exc}") from None
+    src, raw = str(scenario), read_scenario_file(scenario)
     fixed: list[tuple[str, Any]] = []
     for text in sets:
         key, value = parse_override(text)
