@@ -9,9 +9,10 @@ liveliness token ``alive/<id>``, says its own hello, join and done, and has its 
 with one process per agent, so a subscriber or recorder elsewhere cannot tell the
 difference. The host differs only inside: its agents' periods run together from one loop
 (the followers' cores vectorised), their records go out back to back (Zenoh batches what
-queues up), and a record between two of its agents is handed over in-process -- still
-published for everyone else, but not received back. It subscribes once per key to what
-its agents need from agents elsewhere (:meth:`Host.subscribe`).
+queues up; in lockstep, several periods' records together: :meth:`Host.hold`), and a
+record between two of its agents is handed over in-process -- still published for
+everyone else, but not received back. It subscribes once per key to what its agents need
+from agents elsewhere (:meth:`Host.subscribe`).
 
 An exception in one hosted agent (its plant fails, its input is not finite) takes only
 that agent out (:meth:`Host.leave`): its token goes, as when a process is killed, the
@@ -134,6 +135,8 @@ class Host:
         self._gains: dict[str, Gains] = {}
         self._subscribed: set[str] = set()
         self._keys: dict[tuple[str, str], str] = {}
+        #: records held back to go out together (lockstep: :meth:`hold`, :meth:`flush`)
+        self.held: list[tuple[str, bytes]] | None = None
         self.batch: FollowerBatch | None = None
         self.plants: HostPlants | None = None
         self.leaders: dict[str, LeaderCore] = {}
@@ -248,8 +251,25 @@ class Host:
         k = self._keys.get((rec.kind, agent))
         if k is None:
             k = self._keys[(rec.kind, agent)] = key(self.swarm, rec.kind, agent)
-        self.bus.publish(k, payload)
+        if self.held is not None:
+            self.held.append((k, payload))
+        else:
+            self.bus.publish(k, payload)
         return True
+
+    def hold(self) -> None:
+        """From now on :meth:`publish` keeps records until :meth:`flush` (in order)."""
+        if self.held is None:
+            self.held = []
+
+    def flush(self) -> None:
+        """Send the records held back to back, in the order published; keep holding."""
+        held = self.held
+        if held:
+            self.held = []
+            publish = self.bus.publish
+            for k, payload in held:
+                publish(k, payload)
 
     def say(self, phase: AckPhase, tick: int = 0) -> None:
         """Every active hosted agent's ``phase`` ack (hello, join, done)."""

@@ -51,6 +51,11 @@ __all__ = ["Schedule", "clock_lockstep", "host_lockstep"]
 
 _log = logging.getLogger("corral.runtime")
 
+#: a host's records go out together: every so many periods, records, and whenever it is
+#: about to wait (what it waits for may wait on them)
+FLUSH_PERIODS = 16
+FLUSH_RECORDS = 256
+
 
 @dataclass
 class _Member:
@@ -247,6 +252,13 @@ class _Lockstep:
                 if not needs:
                     self._prune(k, hear)
                     return hear, states
+                if self.host.held:  # what others may be waiting for goes before we wait
+                    inbox.cond.release()
+                    try:
+                        self.host.flush()
+                    finally:
+                        inbox.cond.acquire()
+                    continue
                 now = time.monotonic()
                 if deadline is None:
                     deadline = now + WAIT_S
@@ -292,15 +304,20 @@ class _Lockstep:
         for b in pending:
             h.stats[b.agent_id].broadcasts += 1
             h.publish(b.agent_id, b)
+        h.hold()
         for k in range(self.start, K):
             self.k = k
+            if (k - self.start) % FLUSH_PERIODS == 0 or len(h.held or ()) >= FLUSH_RECORDS:
+                h.flush()
             got = self._wait(k)
             if got is None:
+                h.flush()
                 return
             hear, states = got
             if h.speed:
                 delay = t0 + (k - self.start) * sc.dt_s / h.speed - time.perf_counter()
                 if delay > 0:
+                    h.flush()
                     time.sleep(delay)
             for lid, core in list(h.leaders.items()):
                 st = core.state(k)
@@ -330,6 +347,7 @@ class _Lockstep:
             for lid, core in h.leaders.items():
                 core.advance()
                 h.stats[lid].ticks += 1
+        h.flush()
         h.say("done")
         _wait_stop(self.inbox)
 
