@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 from agent import metrics
 from agent.errors import SessionError
@@ -352,10 +353,19 @@ def _hull_block(series: Series, which: str) -> tuple[dict[str, dict[str, float |
 
 
 def _min_pairwise(series: Series) -> float | None:
+    """The least distance between two followers at any tick (those still there)."""
     pos = series.positions("x")
     p = pos.shape[1]
     if p < 2 or len(pos) == 0:
         return None
+    if p > 32:  # every pair of every tick is p²/2 distances a tick: each tick's nearest pair
+        best = np.inf
+        for row in pos:
+            at = row[np.isfinite(row).all(axis=1)]
+            if len(at) >= 2:
+                d, _ = cKDTree(at).query(at, k=2)
+                best = min(best, float(d[:, 1].min()))
+        return _num(best) if np.isfinite(best) else None
     ii, jj = np.triu_indices(p, k=1)
     dist = np.linalg.norm(pos[:, ii] - pos[:, jj], axis=2)
     finite = dist[np.isfinite(dist)]
