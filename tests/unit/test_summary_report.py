@@ -236,3 +236,27 @@ def test_a_follower_that_left_is_listed_and_not_waited_for(tmp_path: Path) -> No
     assert v["ok"] is False and v["contained"] is True
     assert v["line"].startswith("Contained, but F4 left the run at 1.5 s: exited with code 2")
     assert "the 3 other followers end inside the leaders' hull" in v["line"]
+
+
+@pytest.mark.parametrize("p", [4, 33, 200])
+def test_min_pairwise_equals_every_pair(p: int) -> None:
+    """The least pairwise distance, small swarms from every pair and large ones from each
+    tick's nearest pair, is the least over every pair of every tick, gone followers (NaN)
+    left out; a tick with one follower left has no pair."""
+    from corral.summary import _min_pairwise
+
+    rng = np.random.default_rng(p)
+    pos = rng.normal(size=(40, p, 2)) * 10.0
+    pos[3, 1] = np.nan  # one follower gone at tick 3
+    pos[7, 1:] = np.nan  # one follower left at tick 7
+    pos[9, 2] = pos[9, 0] + [1e-6, 0.0]  # the closest pair, at tick 9
+
+    class Positions:
+        def positions(self, _which: str) -> np.ndarray:
+            return pos
+
+    ii, jj = np.triu_indices(p, k=1)
+    every = np.linalg.norm(pos[:, ii] - pos[:, jj], axis=2)
+    assert _min_pairwise(Positions()) == pytest.approx(every[np.isfinite(every)].min(), rel=1e-9)
+    pos[:, 1:] = np.nan
+    assert _min_pairwise(Positions()) is None
