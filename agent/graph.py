@@ -21,7 +21,6 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 import scipy.sparse
 import scipy.sparse.linalg
 
@@ -145,10 +144,10 @@ def check_graph(
     radius = None
     if Phi is not None and Gamma0 is not None:
         # I (x) Phi - gamma L_FF (x) Gamma0 is block-triangular in L_FF's Schur basis,
-        # so its eigenvalues are those of Phi - gamma lambda Gamma0 for each lambda.
-        t, _ = scipy.linalg.schur(lff.toarray().astype(complex), output="complex")
-        radius = max(float(np.max(np.abs(np.linalg.eigvals(Phi - sc.gamma * lj * Gamma0))))
-                     for lj in np.diag(t))
+        # so its eigenvalues are those of Phi - gamma lambda Gamma0 for each eigenvalue
+        # lambda of L_FF (those above: no need to compute the basis itself)
+        stack = Phi[None, :, :] - sc.gamma * lam[:, None, None] * Gamma0[None, :, :]
+        radius = float(np.max(np.abs(np.linalg.eigvals(stack))))
         if radius >= 1.0:
             raise GraphError(f"graph {name}: the sampled observer is unstable at dt_s = "
                              f"{sc.dt_s:g} (spectral radius {radius:.4f} >= 1; reduce dt_s)")
