@@ -41,7 +41,8 @@ from agent.synthesis import Gains, synthesise_follower
 from agent.topology import graphs_in_use
 from agent.wire import Ack, AckPhase, Dims, Record, encode, key
 
-__all__ = ["JOIN_WAIT_S", "LOOKAHEAD", "Host", "RunStats", "check_agent_ids", "receivers_of", "senders_of"]
+__all__ = ["JOIN_WAIT_S", "LOOKAHEAD", "AgentFailed", "Host", "RunStats", "check_agent_ids",
+           "receivers_of", "senders_of"]
 
 _log = logging.getLogger("corral.runtime")
 
@@ -50,6 +51,11 @@ JOIN_WAIT_S = 0.2
 #: how many periods an agent may run ahead of the followers that hear it (lockstep's
 #: window, agent.lockstep): about the most records of one sender an inbox holds
 LOOKAHEAD = 8
+
+
+class AgentFailed(CorralError):
+    """A hosted agent was taken out, and its host was asked to stop then
+    (``stop_on_leave``: ``corral agent --on-agent-exit stop``)."""
 
 
 def check_agent_ids(sc: Scenario, ids: Sequence[str]) -> None:
@@ -106,9 +112,11 @@ class Host:
 
     def __init__(self, sc: Scenario, ids: Sequence[str], bus: Bus,
                  plants: Mapping[str, str] | None = None, clock: str = "lockstep",
-                 speed: float | None = None) -> None:
+                 speed: float | None = None, stop_on_leave: bool = False) -> None:
         check_agent_ids(sc, ids)
         self.sc, self.bus, self.clock, self.speed = sc, bus, clock, speed
+        #: an agent taken out ends the host's run (AgentFailed) instead of leaving alone
+        self.stop_on_leave = stop_on_leave
         self.swarm = sc.swarm
         hosted = set(ids)
         self.ids = list(ids)
@@ -343,5 +351,7 @@ class Host:
         if self.plants is not None and agent in self.plants.ids:
             self.plants.drop(agent)
         self.leaders.pop(agent, None)
+        if self.stop_on_leave:
+            raise AgentFailed(f"{agent}: taken out of the run: {type(exc).__name__}: {exc}")
         self.subscribe()  # its keys are someone else's now
 

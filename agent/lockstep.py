@@ -291,6 +291,14 @@ class _Lockstep:
             self._deps()
 
     def run(self) -> None:
+        try:
+            self._run()
+        except BaseException:  # what was said so far still goes out (the recorder keeps it)
+            with contextlib.suppress(Exception):
+                self.host.flush()
+            raise
+
+    def _run(self) -> None:
         h, sc, batch, plants = self.host, self.sc, self.batch, self.plants
         K = sc.ticks
         t0 = time.perf_counter()

@@ -38,12 +38,13 @@ Publish = Callable[[str, bytes], None]
 
 
 def run_host(sc: Scenario, ids: Sequence[str], bus: Bus, plants: Mapping[str, str] | None = None,
-             clock: str = "lockstep", speed: float | None = None) -> dict[str, RunStats]:
+             clock: str = "lockstep", speed: float | None = None,
+             stop_on_leave: bool = False) -> dict[str, RunStats]:
     """Run agents ``ids`` of ``sc`` in this process until the clock says stop; each
     agent's counts. Blocks; owns their plants. ``plants``: a URI per follower (default:
     the scenario's). A follower flying a vehicle must be the only one (it runs
     :func:`run_follower`); raises :class:`~agent.errors.CorralError` otherwise."""
-    host = Host(sc, ids, bus, plants, clock, speed)
+    host = Host(sc, ids, bus, plants, clock, speed, stop_on_leave)
     opened = host.open_plants()
     vehicles = [f for f, p in opened.items() if p.wall_clock]
     if vehicles:

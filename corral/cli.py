@@ -226,7 +226,8 @@ def cmd_agent(args: argparse.Namespace) -> int:
     if len(ids) > 1:
         print(f"hosting {len(ids)} agents: {' '.join(ids)}", flush=True)
     with _bus(args) as bus:
-        stats = run_host(sc, ids, bus, plants, args.clock, args.speed)
+        stats = run_host(sc, ids, bus, plants, args.clock, args.speed,
+                         stop_on_leave=args.on_agent_exit == "stop")
     for a in ids:
         st = stats[a]
         out = f" (taken out: {st.failed})" if st.failed else ""
@@ -460,6 +461,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--plant", action="append", metavar="[FOLLOWER=]URI",
                    help="plant backend of a hosted follower (default: the scenario's; "
                         "repeatable; FOLLOWER= may be left out when hosting one)")
+    p.add_argument("--on-agent-exit", choices=("continue", "stop"), default="continue",
+                   help="a hosted agent that fails (its core or plant): it leaves alone and "
+                        "the others go on (continue, the default; exit status 1 at the end), "
+                        "or this process stops at once (stop; exit status 2)")
     runtime_args(p)
     p.set_defaults(func=cmd_agent)
 

@@ -344,7 +344,8 @@ class SwarmProcesses:
     def _agent_argv(self, ids: Sequence[str], plants: dict[str, str]) -> list[str]:
         extra = [a for f in ids if f in plants for a in ("--plant", f"{f}={plants[f]}")]
         which = [f"--ids={','.join(ids)}"] if len(ids) > 1 else ["--id", ids[0]]
-        return [*self._cli, "agent", *self._common, *which, *extra]
+        stop = ["--on-agent-exit", "stop"] if self.on_agent_exit == "stop" else []
+        return [*self._cli, "agent", *self._common, *which, *extra, *stop]
 
     def spawn(self, name: str, ids: Sequence[str], plants: dict[str, str] | None = None) -> None:
         """Start one more agent host ``name`` for ``ids`` (e.g. an agent restarted on a

@@ -42,10 +42,12 @@ class TickWatch:
 
 def processes(out: Path, overrides: Sequence[str], clock: str = "lockstep",
               speed: float | None = None, hosts: str | int = HOSTS_AUTO,
-              plants: dict[str, str] | None = None) -> tuple[SwarmProcesses, TickWatch]:
+              plants: dict[str, str] | None = None,
+              on_agent_exit: str = "continue") -> tuple[SwarmProcesses, TickWatch]:
     """The paper swarm's processes (not started), children able to load the test plants."""
     sc = load_scenario(PAPER, list(overrides))
-    sw = SwarmProcesses(sc, str(PAPER), overrides, out, clock, speed, plants, hosts=hosts)
+    sw = SwarmProcesses(sc, str(PAPER), overrides, out, clock, speed, plants,
+                        on_agent_exit=on_agent_exit, hosts=hosts)
     sw.env["PYTHONPATH"] = os.pathsep.join(
         p for p in (str(PLUGINS), str(ROOT), os.environ.get("PYTHONPATH", "")) if p)
     return sw, TickWatch()

@@ -97,6 +97,27 @@ def test_failing_agent_leaves_its_host_alone(tmp_path: Path) -> None:
     assert all("F4" not in dict(t.weights) for t in f1 if t.tick > 200)
 
 
+@pytest.mark.parametrize("hosts", ["auto", "per-agent"])
+def test_failing_agent_stops_everyone_with_on_agent_exit_stop(tmp_path: Path,
+                                                              hosts: str) -> None:
+    """With --on-agent-exit stop, F4's plant raising at period 200 stops the swarm at once,
+    whether F4 shares its host with others or runs alone: its host exits 2 with F4's
+    error, and every child is stopped before the end."""
+    sw, watch = processes(tmp_path, FIXED, speed=2.0, hosts=hosts,
+                          plants={"F4": "faulty:?fail_at=200"}, on_agent_exit="stop")
+    host = sw.host_of("F4")
+    with sw:
+        attach(sw, watch)
+        sw.start()
+        with pytest.raises(CorralError, match=rf"(?s){host} exited with code 2.*"
+                           r"F4: taken out of the run: PlantError: faulty plant"):
+            sw.supervise()
+        codes = sw.exit_codes()
+    assert all(c is not None for c in codes.values()), codes  # nobody left running
+    assert _telemetry(sw.session, "F4")[-1].tick == 199
+    assert _telemetry(sw.session, "F1")[-1].tick < 799  # stopped before the end
+
+
 def test_restarted_agent_rejoins(tmp_path: Path) -> None:
     """F4 fails in its host at period 150, and is started again on a process of its own:
     it says at which period it rejoins, and is heard again."""
