@@ -138,7 +138,7 @@ def _qp_corpus(quick: bool) -> list[tuple[QP, bool]]:
     """QPs that need a solver, built from the filter's own rows, with whether each is
     feasible (by the enumeration)."""
     from agent._safety_qp import project_enum_one
-    from agent.safety import _own, _rows
+    from agent._safety_rows import own_of, rows
 
     rng = np.random.default_rng(7)
     out: list[tuple[QP, bool]] = []
@@ -154,8 +154,8 @@ def _qp_corpus(quick: bool) -> list[tuple[QP, bool]]:
                                     np.zeros(k, dtype=bool))
                 else:
                     params, pos, u, nb, _ = _problem(rng, k, kind)
-                own = _own(params, pos[None], u[None], None, None, None)
-                a, b, _, _ = _rows(params, own, np.zeros(k, dtype=np.int64), pos - nb.position_m,
+                own = own_of(params, pos[None], u[None], None, None, None)
+                a, b, _, _ = rows(params, own, np.zeros(k, dtype=np.int64), pos - nb.position_m,
                                    nb)
                 lo, hi = own.lo[0], own.hi[0]
                 if (a @ u >= b).all():

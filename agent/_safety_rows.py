@@ -1,0 +1,328 @@
+"""The safety filter's rows: the barrier conditions of :mod:`agent.safety` as linear rows
+``a u ≥ b`` of its QP, one per neighbour in range and fence face (docs/safety.md: "First
+order", "Stale positions", "Second order"). Split from :mod:`agent.safety` by concept:
+that module is the interface (parameters, what a follower knows, the calls, braking);
+this one the conditions. Pure numpy; no state between calls.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agent.errors import SafetyError
+
+if TYPE_CHECKING:
+    from agent.safety import Neighbours, SafetyParams
+
+__all__ = ["Own", "own_of", "rows"]
+
+Arr = NDArray[np.float64]
+Index = NDArray[np.int64]
+
+_TINY = 1e-12
+#: an unknown (infinite) speed or acceleration limit, as a finite number: a disc that large
+#: is everywhere, and no inf × 0 or inf − inf can reach the QP
+HUGE = 1e12
+_HUGE = HUGE
+
+# ---------------------------------------------------------------------------- rows
+#
+# Each builder takes the edges of a call -- ``owner`` (E,) the follower a row is for,
+# ``e_pose`` (E, d) its position minus the neighbour's last pose -- and returns the rows
+# ``a u ≥ b`` of the edges in range, ``a`` (E', m), ``b`` (E',), with which edges those are.
+
+
+@dataclass(frozen=True)
+class Own:
+    """The followers of a call, batch-shaped: ``pos`` (P, d), ``vel`` (P, d) or None,
+    ``drift`` (P, d) or None (zero), ``gain`` (P, d, m) or None (``dt·I``), the input
+    limits ``lo``/``hi`` (P, m) and ``step_max`` (P,): the largest ‖displacement‖ in a
+    period those limits allow."""
+
+    pos: Arr
+    vel: Arr | None
+    drift: Arr | None
+    gain: Arr | None
+    lo: Arr
+    hi: Arr
+    step_max: Arr
+
+
+def own_of(params: SafetyParams, pos: Arr, u: Arr, vel: Arr | None, drift: Arr | None,
+         gain: Arr | None) -> Own:
+    P, dim = pos.shape
+    m = u.shape[1]
+    if params.order == 2:
+        if vel is None or vel.shape != pos.shape:
+            raise SafetyError(f"safety: order 2 needs the velocity, shaped {pos.shape}, found "
+                              f"{None if vel is None else vel.shape}")
+        if m != dim:
+            raise SafetyError(f"safety: expected an acceleration of {dim} axes, found {m}")
+    if gain is None and m != dim:
+        raise SafetyError(f"safety: expected a command of {dim} axes (or a gain matrix), "
+                          f"found {m}")
+    if gain is not None and gain.shape != (P, dim, m):
+        raise SafetyError(f"safety: expected a gain {(P, dim, m)}, found {gain.shape}")
+    lo1, hi1, unorm = params._bounds(m)
+    lo, hi = (lo1[None], hi1[None]) if P == 1 else (np.tile(lo1, (P, 1)), np.tile(hi1, (P, 1)))
+    if params.order == 2 and params.v_max_m_s is not None:
+        assert vel is not None
+        vmax = np.array(params.v_max_m_s[:m], dtype=np.float64)
+        lo2 = np.maximum(lo, (-vmax - vel) / params.dt_s)
+        hi2 = np.minimum(hi, (vmax - vel) / params.dt_s)
+        ok = lo2 <= hi2  # a speed already past its limit: the acceleration limits alone
+        lo, hi = np.where(ok, lo2, lo), np.where(ok, hi2, hi)
+    if gain is None:
+        step = np.full(P, params.dt_s * unorm)
+    else:
+        step = np.linalg.norm(gain, ord=2, axis=(1, 2)) * unorm
+    if drift is not None:
+        step = step + np.sqrt((drift * drift).sum(axis=1))
+    return Own(pos, vel, drift, gain, lo, hi, step)
+
+
+def _row_a(own: Own, owner: Index, e0: Arr, dt: float) -> Arr:
+    """2 e0ᵀ Γ: the coefficient of ``u`` in ``2 e0ᵀ Δp``."""
+    if own.gain is None:
+        return (2.0 * dt) * e0
+    out: Arr = 2.0 * np.einsum("ed,edm->em", e0, own.gain[owner])
+    return out
+
+
+def _rows_first(params: SafetyParams, own: Own, owner: Index, e_pose: Arr, nb: Neighbours
+                ) -> tuple[Arr, Arr, Index]:
+    """First order (docs/safety.md, "First order"): per edge, reciprocal
+    ``2 e0ᵀΔp ≥ 2 r max‖Δp‖ − σ κ ((‖e0‖ − r)₊² − d²)`` where the neighbour filters too and
+    its pose is within ``pose_timeout_s``; otherwise (worst case, whole responsibility)
+    ``2 e0ᵀ(Δp − Δc) ≥ (d + r')² − (d + r)² − κ (‖e0‖² − (d + r)²)``; ``κ = α dt``,
+    ``Δp = drift + gain u``; ``e0`` from the disc's centre, ``r`` its radius now, ``r'``
+    and ``Δc`` its radius and its centre's move one period on.
+
+    Where the neighbour can be, two discs (both sound; the one that leaves the follower
+    the larger gap one period on is used): A, its last pose grown at its speed limit; B,
+    that pose propagated by its velocity and grown by ½ a τ² (a its acceleration limit;
+    not once timed out, when the velocity is no longer trusted)."""
+    d, dt = params.d_safe_m, params.dt_s
+    kappa, R = params.alpha_per_s * dt, params.radius_m
+    age = nb.age_s
+    dist = np.sqrt((e_pose * e_pose).sum(axis=1))
+    if not age.any() and nb.cooperative.all():  # every pose fresh, every one filters
+        keep = np.flatnonzero(dist <= R)
+        e0, ow = e_pose[keep], owner[keep]
+        b = -(params.share * kappa) * (dist[keep] ** 2 - d * d)
+    else:
+        # unknown limits (inf) as a huge finite bound: no inf × 0, and such a disc is
+        # simply everywhere
+        smax = np.minimum(nb.speed_max_m_s, _HUGE)
+        timed_out = age > params.pose_timeout_s
+        r = smax * age
+        r1 = r + smax * dt
+        e0, move = e_pose, None
+        useB = (nb.accel_max_m_s2 < _HUGE) & ~timed_out
+        if useB.any():
+            amax = np.where(useB, nb.accel_max_m_s2, 0.0)
+            tau1 = age + dt
+            cB1 = nb.velocity_m_s * tau1[:, None]
+            dB = e_pose - cB1
+            rB1 = 0.5 * amax * tau1 * tau1
+            useB &= np.sqrt((dB * dB).sum(axis=1)) - rB1 > dist - r1
+            if useB.any():
+                cB = nb.velocity_m_s * age[:, None]
+                e0 = np.where(useB[:, None], e_pose - cB, e_pose)
+                move = np.where(useB[:, None], nb.velocity_m_s * dt, 0.0)
+                r = np.where(useB, 0.5 * amax * age * age, r)
+                r1 = np.where(useB, rB1, r1)
+                dist = np.sqrt((e0 * e0).sum(axis=1))
+        inr = dist - r <= R
+        keep = np.flatnonzero(inr)
+        coop = nb.cooperative & ~timed_out
+        if keep.size < inr.size:
+            e0, dist, r, r1, coop, ow = e0[keep], dist[keep], r[keep], r1[keep], coop[keep], \
+                owner[keep]
+            move = None if move is None else move[keep]
+        else:
+            ow = owner
+        # reciprocal: h_true ≥ (‖e0‖ − r)₊² − d² wherever the neighbour is in its disc;
+        # the robust term needs the follower's largest step (unbounded: the worst case)
+        step = own.step_max[ow]
+        recip = coop & ((r == 0.0) | (step < _HUGE))
+        D = d + r
+        b_recip = (2.0 * r * np.minimum(step, _HUGE)
+                   - (params.share * kappa) * (np.maximum(dist - r, 0.0) ** 2 - d * d))
+        if recip.all():
+            b = b_recip
+        else:
+            D1 = d + r1
+            b_worst = D1 * D1 - D * D - kappa * (dist * dist - D * D)
+            if move is not None:
+                b_worst = b_worst + 2.0 * (e0 * move).sum(axis=1)
+            b = np.where(recip, b_recip, b_worst)
+    a = _row_a(own, ow, e0, dt)
+    if own.drift is not None:
+        b = b - 2.0 * (e0 * own.drift[ow]).sum(axis=1)
+    return a, b, keep
+
+
+def _min_accel(s: Arr, c: Arr, abar: Arr, kappa: float, dt: float) -> Arr:
+    """Second order, along one direction ``n``: the least acceleration along ``n`` over
+    the coming period that keeps the braking barrier ``h = s − max(0, c)² / (2 ā)``
+    (``s`` the gap, ``c`` the closing speed, ``ā`` the deceleration available) at
+    ``h' ≥ (1 − κ) h`` one period on, exactly for held acceleration: ``h'`` increases with
+    the acceleration, so the condition is ``nᵀa ≥`` this bound (docs/safety.md)."""
+    h = s - np.maximum(c, 0.0) ** 2 / (2.0 * abar)
+    target = (1.0 - kappa) * h
+    # still closing at the period's end (closing speed w ≥ 0 then): the largest w with
+    # s − ½ (c + w) dt − w² / (2ā) ≥ target, and the acceleration that leaves it
+    q = s - 0.5 * c * dt - target
+    w = abar * (np.sqrt(0.25 * dt * dt + 2.0 * np.maximum(q, 0.0) / abar) - 0.5 * dt)
+    closing = (c - w) / dt
+    # not enough even stopped within the period: the gap alone must reach the target
+    stopped = 2.0 * (target - s + c * dt) / (dt * dt)
+    out: Arr = np.where(q >= 0.0, closing, stopped)
+    return out
+
+
+def _rows_second(params: SafetyParams, own: Own, owner: Index, e_pose: Arr, nb: Neighbours
+                 ) -> tuple[Arr, Arr, Index]:
+    """Second order (docs/safety.md, "Second order"): per edge, along the line of centres
+    ``ê``, ``êᵀu ≥ σ a_min(s, c, ā)`` (:func:`_min_accel`) with ``s = ‖e‖ − D`` and ``c``
+    the closing speed; reciprocal with ``ā`` both followers' braking and ``σ`` this
+    one's part of it, or the worst case: the neighbour's disc at its last pose growing at
+    its speed limit, ``ā`` this follower's alone."""
+    assert own.vel is not None
+    d, dt = params.d_safe_m, params.dt_s
+    kappa = params.alpha_per_s * dt
+    age = nb.age_s
+    if not age.any() and nb.cooperative.all() and (nb.accel_max_m_s2 < _HUGE).all():
+        # every pose fresh, every neighbour filters: the engine's and lockstep's case
+        dist_all = np.sqrt((e_pose * e_pose).sum(axis=1))
+        keep = np.flatnonzero(dist_all <= params.radius_m)
+        r: Arr | float = 0.0
+        aj, e, dist, ow = nb.accel_max_m_s2[keep], e_pose[keep], dist_all[keep], owner[keep]
+        a_own = np.minimum(np.min(-own.lo[ow], axis=1), np.min(own.hi[ow], axis=1))
+        abar = a_own + aj
+        share = a_own / abar
+        coincident = dist <= _TINY
+        ehat = e / np.where(coincident, 1.0, dist)[:, None]
+        c = -(ehat * (own.vel[ow] - nb.velocity_m_s[keep])).sum(axis=1)
+    else:
+        smax = np.minimum(nb.speed_max_m_s, _HUGE)
+        timed_out = age > params.pose_timeout_s
+        recip = nb.cooperative & ~timed_out & (nb.accel_max_m_s2 < _HUGE)
+        aj = np.where(recip, nb.accel_max_m_s2, 0.0)
+        # reciprocal: the pose propagated by its velocity, inflated by ½ a τ², its velocity
+        # known to within a τ; worst case: the last pose, its disc growing at its speed
+        # limit, which is also how fast it may close in
+        centre = np.where(recip[:, None], nb.velocity_m_s * age[:, None], 0.0)
+        r_all = np.where(recip, 0.5 * aj * age * age, smax * age)
+        e_all = e_pose - centre
+        dist_all = np.sqrt((e_all * e_all).sum(axis=1))
+        keep = np.flatnonzero(dist_all - r_all <= params.radius_m)
+        recip, aj, r, e, dist, ow = (recip[keep], aj[keep], r_all[keep], e_all[keep],
+                                     dist_all[keep], owner[keep])
+        a_own = np.minimum(np.min(-own.lo[ow], axis=1), np.min(own.hi[ow], axis=1))
+        abar = a_own + aj
+        share = np.where(recip, a_own / abar, 1.0)
+        coincident = dist <= _TINY
+        ehat = e / np.where(coincident, 1.0, dist)[:, None]
+        ev = own.vel[ow] - np.where(recip[:, None], nb.velocity_m_s[keep], 0.0)
+        c = -(ehat * ev).sum(axis=1) + aj * age[keep] + np.where(recip, 0.0, smax[keep])
+    # held acceleration can dip the gap by ā dt²/2 inside a period: kept as margin
+    s = dist - (d + r + 0.5 * abar * dt * dt)
+    b = share * _min_accel(s, c, abar, kappa, dt)
+    if coincident.any():  # no direction to go in: never satisfiable, so a brake
+        b = np.where(coincident, np.inf, b)
+    return ehat, b, keep
+
+
+def _fence_rows(params: SafetyParams, own: Own) -> tuple[Arr, Arr, Index]:
+    """Rows of every finite fence face, for every follower of the call."""
+    fence = params.fence
+    pos, vel = own.pos, own.vel
+    P, dim = pos.shape
+    m = own.lo.shape[1]
+    empty = (np.zeros((0, m)), np.zeros(0), np.zeros(0, dtype=np.int64))
+    if fence is None:
+        return empty
+    dt = params.dt_s
+    kappa, margin = params.alpha_per_s * dt, fence.margin_m
+    gain = own.gain if own.gain is not None else np.broadcast_to(dt * np.eye(dim), (P, dim, m))
+    drift = own.drift if own.drift is not None else np.zeros((P, dim))
+    a_rows: list[Arr] = []
+    b_rows: list[Arr] = []
+    for axis in range(min(dim, len(fence.lo_m))):
+        for sign, bound in ((1.0, fence.lo_m[axis] + margin), (-1.0, fence.hi_m[axis] - margin)):
+            if not math.isfinite(bound):
+                continue
+            h = sign * (pos[:, axis] - bound)  # ≥ 0 inside
+            if params.order == 1:  # sign Δp_axis ≥ −κ h
+                a_rows.append(sign * gain[:, axis, :])
+                b_rows.append(-kappa * h - sign * drift[:, axis])
+                continue
+            assert vel is not None
+            # the braking barrier on this face; braking uses the bound against the motion
+            brake = np.maximum((own.hi if sign > 0 else -own.lo)[:, axis], _TINY)
+            a = np.zeros((P, m))
+            a[:, axis] = sign
+            a_rows.append(a)
+            b_rows.append(_min_accel(h - 0.5 * brake * dt * dt, -sign * vel[:, axis], brake,
+                                     kappa, dt))
+    if fence.cylinder:
+        assert fence.center_m is not None
+        R = fence.radius_m - margin
+        q = pos[:, :2] - np.array(fence.center_m)
+        rho2 = (q * q).sum(axis=1)
+        if params.order == 1:
+            # h = R² − ‖q‖² is concave: the step's own −‖Δq‖² is bounded by step_max²
+            a_rows.append(-2.0 * np.einsum("pd,pdm->pm", q, gain[:, :2, :]))
+            b_rows.append(-kappa * (R * R - rho2) + own.step_max**2
+                          + 2.0 * (q * drift[:, :2]).sum(axis=1))
+        else:
+            assert vel is not None
+            rho = np.sqrt(rho2)
+            safe = np.where(rho > _TINY, rho, 1.0)
+            qhat = q / safe[:, None]
+            vq = vel[:, :2]
+            abar = np.full(P, params.brake_accel_m_s2)
+            c = (qhat * vq).sum(axis=1)  # outward speed
+            # moving along the wall curves outward: |v_t|²/ρ more inward acceleration
+            tang = ((vq * vq).sum(axis=1) - c * c) / safe
+            a = np.zeros((P, m))
+            a[:, :2] = -qhat
+            a_rows.append(a)
+            b_rows.append(_min_accel(R - rho - 0.5 * abar * dt * dt, c, abar, kappa, dt)
+                          + tang)
+    if not a_rows:
+        return empty
+    every = np.arange(P, dtype=np.int64)
+    return (np.concatenate(a_rows), np.concatenate(b_rows),
+            np.tile(every, len(a_rows)))
+
+
+
+def rows(params: SafetyParams, own: Own, owner: Index, e_pose: Arr, nb: Neighbours
+          ) -> tuple[Arr, Arr, Index, Index]:
+    """Every row of a call: neighbours in range, then fence faces; with each row's
+    owner, and the edges in range."""
+    build = _rows_first if params.order == 1 else _rows_second
+    a, b, keep = build(params, own, owner, e_pose, nb)
+    ow = owner[keep]
+    if params.fence is not None:
+        fa, fb, fo = _fence_rows(params, own)
+        a, b, ow = np.concatenate([a, fa]), np.concatenate([b, fb]), np.concatenate([ow, fo])
+    a, b = _clean(a, b)
+    return a, b, ow, keep
+
+
+def _clean(a: Arr, b: Arr) -> tuple[Arr, Arr]:
+    """A row that can never hold (b = +inf, NaN, a non-finite ``a``) becomes ``0 ≥ 1`` --
+    the follower brakes -- so NaN never reaches the solver."""
+    if np.isfinite(b).all() and np.isfinite(a).all():
+        return a, b
+    never = ~np.isfinite(b) | ~np.isfinite(a).all(axis=1)
+    return np.where(never[:, None], 0.0, a), np.where(never, 1.0, b)
