@@ -19,7 +19,7 @@ from agent.errors import SafetyError
 if TYPE_CHECKING:
     from agent.safety import Neighbours, SafetyParams
 
-__all__ = ["Own", "own_of", "rows"]
+__all__ = ["HUGE", "Own", "gram_of", "own_of", "rows"]
 
 Arr = NDArray[np.float64]
 Index = NDArray[np.int64]
@@ -51,6 +51,33 @@ class Own:
     lo: Arr
     hi: Arr
     step_max: Arr
+    gram: Arr
+
+
+def gram_of(gain: Arr) -> Arr:
+    """``Γ Γᵀ`` (P, d, d) of one period's command maps ``gain`` Γ (P, d, m): how far a
+    unit command moves a follower along a direction ``e`` is ``√(eᵀ Γ Γᵀ e)``. Elementwise
+    (no BLAS), so a batch and one follower get the same bits."""
+    out: Arr = (gain[:, :, None, :] * gain[:, None, :, :]).sum(axis=3)
+    return out
+
+
+def _shares(params: SafetyParams, own: Own, owner: Index, e: Arr, nb: Neighbours
+            ) -> Arr | float:
+    """Each edge's share σ of the pair's condition: ``params.share`` when the neighbours'
+    reach is not known; otherwise by reach along the line of centres,
+    ``σ_i = c_i / (c_i + c_j)``, ``c = √(eᵀ Γ Γᵀ e)`` -- the follower that can move along
+    ``e`` takes the part the other cannot (a one-input plant moves along one direction
+    only), and the two shares add up to 1 (docs/safety.md, "Sharing the avoidance")."""
+    if nb.gram is None:
+        return params.share
+    ci = np.sqrt(np.maximum((e[:, :, None] * own.gram[owner] * e[:, None, :]).sum(axis=(1, 2)),
+                            0.0))
+    cj = np.sqrt(np.maximum((e[:, :, None] * nb.gram * e[:, None, :]).sum(axis=(1, 2)), 0.0))
+    tot = ci + cj
+    out: Arr = np.where(tot > _TINY * (1.0 + (e * e).sum(axis=1)),
+                        ci / np.where(tot > 0, tot, 1.0), params.share)
+    return out
 
 
 def own_of(params: SafetyParams, pos: Arr, u: Arr, vel: Arr | None, drift: Arr | None,
@@ -83,7 +110,9 @@ def own_of(params: SafetyParams, pos: Arr, u: Arr, vel: Arr | None, drift: Arr |
         step = np.linalg.norm(gain, ord=2, axis=(1, 2)) * unorm
     if drift is not None:
         step = step + np.sqrt((drift * drift).sum(axis=1))
-    return Own(pos, vel, drift, gain, lo, hi, step)
+    gram = (gram_of(gain) if gain is not None
+            else np.broadcast_to((params.dt_s ** 2) * np.eye(dim), (P, dim, dim)))
+    return Own(pos, vel, drift, gain, lo, hi, step, gram)
 
 
 def _row_a(own: Own, owner: Index, e0: Arr, dt: float) -> Arr:
@@ -111,10 +140,12 @@ def _rows_first(params: SafetyParams, own: Own, owner: Index, e_pose: Arr, nb: N
     kappa, R = params.alpha_per_s * dt, params.radius_m
     age = nb.age_s
     dist = np.sqrt((e_pose * e_pose).sum(axis=1))
+    share = _shares(params, own, owner, e_pose, nb)
     if not age.any() and nb.cooperative.all():  # every pose fresh, every one filters
         keep = np.flatnonzero(dist <= R)
         e0, ow = e_pose[keep], owner[keep]
-        b = -(params.share * kappa) * (dist[keep] ** 2 - d * d)
+        sh = share if isinstance(share, float) else share[keep]
+        b = -(sh * kappa) * (dist[keep] ** 2 - d * d)
     else:
         # unknown limits (inf) as a huge finite bound: no inf × 0, and such a disc is
         # simply everywhere
@@ -145,6 +176,7 @@ def _rows_first(params: SafetyParams, own: Own, owner: Index, e_pose: Arr, nb: N
             e0, dist, r, r1, coop, ow = e0[keep], dist[keep], r[keep], r1[keep], coop[keep], \
                 owner[keep]
             move = None if move is None else move[keep]
+            share = share if isinstance(share, float) else share[keep]
         else:
             ow = owner
         # reciprocal: h_true ≥ (‖e0‖ − r)₊² − d² wherever the neighbour is in its disc;
@@ -153,7 +185,7 @@ def _rows_first(params: SafetyParams, own: Own, owner: Index, e_pose: Arr, nb: N
         recip = coop & ((r == 0.0) | (step < _HUGE))
         D = d + r
         b_recip = (2.0 * r * np.minimum(step, _HUGE)
-                   - (params.share * kappa) * (np.maximum(dist - r, 0.0) ** 2 - d * d))
+                   - (share * kappa) * (np.maximum(dist - r, 0.0) ** 2 - d * d))
         if recip.all():
             b = b_recip
         else:

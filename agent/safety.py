@@ -32,6 +32,7 @@ second order, fence, input limits) share one layout and one solve.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -39,7 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agent._safety_qp import least_violation, project, project_one
-from agent._safety_rows import Own, own_of, rows
+from agent._safety_rows import Own, gram_of, own_of, rows
 from agent.errors import SafetyError
 
 __all__ = [
@@ -50,6 +51,7 @@ __all__ = [
     "SafetyParams",
     "filter_batch",
     "filter_command",
+    "gram_of",
     "neighbour_pairs",
 ]
 
@@ -166,7 +168,9 @@ class Neighbours:
     """What a follower knows of the others, from their last poses: ``position_m`` (k, d)
     and ``velocity_m_s`` (k, d) at each pose's stamp, ``age_s`` (k,) how old that pose is
     now, ``speed_max_m_s`` and ``accel_max_m_s2`` (k,) their limits (inf: unknown),
-    ``cooperative`` (k,) whether each runs this filter too (and takes its share)."""
+    ``cooperative`` (k,) whether each runs this filter too (and takes its share);
+    ``gram`` (k, d, d) or None: each one's reach ``Γ Γᵀ`` (:func:`gram_of`), which splits a
+    pair's condition by who can move along it (None: ``share`` each)."""
 
     position_m: Arr
     velocity_m_s: Arr
@@ -174,6 +178,7 @@ class Neighbours:
     speed_max_m_s: Arr
     accel_max_m_s2: Arr
     cooperative: Mask
+    gram: Arr | None = None
 
     def __post_init__(self) -> None:
         k = self.age_s.shape[0]
@@ -184,6 +189,10 @@ class Neighbours:
             raise SafetyError(f"safety: expected neighbour arrays (k, d) and (k,), found "
                               f"{self.position_m.shape}, {self.velocity_m_s.shape}, "
                               f"{self.age_s.shape}, {shapes}")
+        d = self.position_m.shape[1]
+        if self.gram is not None and self.gram.shape != (k, d, d):
+            raise SafetyError(f"safety: expected neighbour reach {(k, d, d)}, found "
+                              f"{self.gram.shape}")
         if not (self.age_s >= 0).all():
             raise SafetyError(f"safety: expected pose ages >= 0, found {self.age_s.tolist()}")
 
@@ -191,6 +200,12 @@ class Neighbours:
     def none(cls, d: int) -> Neighbours:
         z = np.zeros(0)
         return cls(np.zeros((0, d)), np.zeros((0, d)), z, z, z, np.zeros(0, dtype=bool))
+
+    def take(self, idx: Index) -> Neighbours:
+        """The rows ``idx`` (in that order)."""
+        return Neighbours(self.position_m[idx], self.velocity_m_s[idx], self.age_s[idx],
+                          self.speed_max_m_s[idx], self.accel_max_m_s2[idx],
+                          self.cooperative[idx], None if self.gram is None else self.gram[idx])
 
 
 @dataclass(frozen=True)
@@ -274,13 +289,27 @@ def filter_command(params: SafetyParams, position: Arr, u: Arr, neighbours: Neig
     return Filtered(x, changed, not feasible, int(keep.size))
 
 
-def neighbour_pairs(position: Arr, radius_m: float) -> tuple[Index, Index]:
-    """Every ordered pair (i, j), i ≠ j, of rows of ``position`` (P, d) within
-    ``radius_m`` of each other, sorted by i then j: brute force up to 512 followers, a
-    k-d tree (scipy) beyond."""
+def neighbour_pairs(position: Arr, radius_m: float, other: Arr | None = None
+                    ) -> tuple[Index, Index]:
+    """Every ordered pair (i, j), i ≠ j, with row i of ``position`` (P, d) within
+    ``radius_m`` of row j of ``other`` (default: ``position``), sorted by i then j: brute
+    force up to 512 followers (or an infinite radius), a k-d tree (scipy) beyond."""
     P = position.shape[0]
-    if P <= 512:
-        diff = position[:, None, :] - position[None, :, :]
+    if other is not None and other is not position and math.isfinite(radius_m) and P > 512:
+        from scipy.spatial import cKDTree
+
+        hits = cKDTree(other).query_ball_point(position, radius_m)
+        ii = np.repeat(np.arange(P), [len(h) for h in hits])
+        jj = np.concatenate([np.sort(np.asarray(h, dtype=np.int64)) for h in hits]) \
+            if P else np.zeros(0)
+        mask = ii != jj
+        return ii[mask].astype(np.int64), jj[mask].astype(np.int64)
+    if P <= 512 or not math.isfinite(radius_m):
+        if not math.isfinite(radius_m):
+            i, j = np.nonzero(~np.eye(P, dtype=bool))
+            return i.astype(np.int64), j.astype(np.int64)
+        ref = position if other is None else other
+        diff = position[:, None, :] - ref[None, :, :]
         close = (diff * diff).sum(axis=2) <= radius_m * radius_m
         np.fill_diagonal(close, False)
         i, j = np.nonzero(close)
@@ -296,27 +325,39 @@ def neighbour_pairs(position: Arr, radius_m: float) -> tuple[Index, Index]:
 
 def filter_batch(params: SafetyParams, position: Arr, u: Arr, *, velocity: Arr | None = None,
                  drift: Arr | None = None, gain: Arr | None = None,
-                 accel_max_m_s2: float | None = None) -> BatchFiltered:
+                 accel_max_m_s2: float | None = None,
+                 poses: Neighbours | None = None) -> BatchFiltered:
     """Filter every follower of a swarm at once, all of them filtering (reciprocal) on
-    each other's positions of this instant (age 0), as the in-process engine has them.
+    each other's last poses, as the in-process engine has them.
 
     ``position`` (P, d), ``u`` (P, m), ``velocity`` (P, d) (second order), ``drift`` (P, d)
     and ``gain`` (P, d, m) as in :func:`filter_command`; ``accel_max_m_s2``: second order,
-    the others' braking capacity (default: the same as each follower's). Per follower, the
-    same rows and the same solution as :func:`filter_command` given the others (in index
-    order) as fresh cooperative neighbours.
+    the others' braking capacity (default: the same as each follower's). ``poses``: every
+    follower's last pose as the others hold it (P rows; default: this instant's positions
+    and velocities, age 0, cooperative, unknown speed limits); the reach of each (its
+    ``gram``) is taken from ``gain`` unless the poses carry it. Per follower, the same rows
+    and the same solution as :func:`filter_command` given the others' rows of ``poses``
+    (in index order) as neighbours.
     """
     pos = np.asarray(position, dtype=np.float64)
     uu = np.asarray(u, dtype=np.float64)
     P, dim = pos.shape
     vel = None if velocity is None else np.asarray(velocity, dtype=np.float64)
     own = own_of(params, pos, uu, vel, drift, gain)
-    i, j = neighbour_pairs(pos, params.radius_m)
-    E = i.size
-    amax = params.brake_accel_m_s2 if accel_max_m_s2 is None else accel_max_m_s2
-    nb = Neighbours(pos[j], vel[j] if vel is not None else np.zeros((E, dim)), np.zeros(E),
-                    np.full(E, np.inf), np.full(E, amax), np.ones(E, dtype=bool))
-    a, b, ow, keep = rows(params, own, i, pos[i] - pos[j], nb)
+    if poses is None:
+        amax = params.brake_accel_m_s2 if accel_max_m_s2 is None else accel_max_m_s2
+        poses = Neighbours(pos, vel if vel is not None else np.zeros((P, dim)), np.zeros(P),
+                           np.full(P, np.inf), np.full(P, amax), np.ones(P, dtype=bool))
+    if poses.gram is None:
+        poses = dataclasses.replace(poses, gram=own.gram)
+    if poses.age_s.shape != (P,):
+        raise SafetyError(f"safety: expected the poses of {P} followers, found "
+                          f"{poses.age_s.shape[0]}")
+    if not poses.age_s.any():
+        i, j = neighbour_pairs(pos, params.radius_m, poses.position_m)
+    else:  # stale discs: the row builders decide who is in range
+        i, j = neighbour_pairs(pos, math.inf, poses.position_m)
+    a, b, ow, keep = rows(params, own, i, pos[i] - poses.position_m[j], poses.take(j))
     A, bb = _pad(a, b, ow, P)
     x, changed, feasible = project(uu, A, bb, own.lo, own.hi)
     infeasible = ~feasible

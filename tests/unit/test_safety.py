@@ -23,6 +23,7 @@ from agent.safety import (
     SafetyParams,
     filter_batch,
     filter_command,
+    gram_of,
 )
 
 Arr = NDArray[np.float64]
@@ -174,6 +175,47 @@ def test_batch_equals_each_follower_filtering_alone() -> None:
         one = filter_command(VEL, x[i], u[i], _nb(others))
         np.testing.assert_allclose(one.u, batch.u[i], rtol=0, atol=1e-12)
         assert (one.active, one.infeasible) == (batch.active[i], batch.infeasible[i])
+
+
+def test_batch_with_poses_and_reach_equals_each_follower() -> None:
+    """One-input plants given by their one-period map, against poses some periods old:
+    the engine's batch call and each agent's own call agree, shares split by reach."""
+    rng = np.random.default_rng(5)
+    P = 6
+    x = rng.uniform(-1, 1, (P, 2))
+    u = rng.uniform(-3, 3, (P, 1))
+    gain = rng.normal(size=(P, 2, 1)) * DT
+    drift = rng.normal(size=(P, 2)) * DT
+    age = np.full(P, 2 * DT)
+    vel = rng.uniform(-1, 1, (P, 2))
+    poses = Neighbours(x - vel * 2 * DT, vel, age, np.full(P, 3.0), np.full(P, np.inf),
+                       np.ones(P, dtype=bool), gram_of(gain))
+    params = SafetyParams(d_safe_m=0.3, radius_m=2.0, alpha_per_s=20.0, pose_timeout_s=1.0,
+                          dt_s=DT)
+    batch = filter_batch(params, x, u, drift=drift, gain=gain, poses=poses)
+    assert batch.active.any()
+    for i in range(P):
+        others = np.delete(np.arange(P), i)
+        one = filter_command(params, x[i], u[i], poses.take(others), drift=drift[i],
+                             gain=gain[i])
+        np.testing.assert_allclose(one.u, batch.u[i], rtol=0, atol=1e-12)
+        assert (one.active, one.infeasible) == (batch.active[i], batch.infeasible[i])
+
+
+def test_reach_shares_add_up_and_favour_who_can_move() -> None:
+    """A follower that cannot move along the line of centres takes no share; the other
+    takes it all, and the pair's condition holds one period on."""
+    params = SafetyParams(d_safe_m=0.5, radius_m=3.0, alpha_per_s=50.0, pose_timeout_s=1.0,
+                          dt_s=DT)
+    x = np.array([[0.0, 0.0], [0.55, 0.0]])
+    gain = np.array([[[0.0], [DT]], [[DT], [0.0]]])  # 0 moves across e only; 1 along it
+    u = np.array([[0.0], [-3.0]])  # 1 heads into 0
+    out = filter_batch(params, x, u, gain=gain)
+    x1 = x + np.einsum("pdm,pm->pd", gain, out.u)
+    h0 = float(np.sum((x[0] - x[1]) ** 2)) - 0.25
+    h1 = float(np.sum((x1[0] - x1[1]) ** 2)) - 0.25
+    assert out.u[0, 0] == 0.0 and out.active[1]
+    assert h1 >= (1 - params.alpha_per_s * DT) * h0 - 1e-12
 
 
 # ---------------------------------------------------------------------------- closed loops
