@@ -51,7 +51,7 @@ class Own:
     lo: Arr
     hi: Arr
     step_max: Arr
-    gram: Arr
+    gram: Arr | None  # (P, d, d) Γ Γᵀ; None: ``dt² I`` (velocity commands)
 
 
 def gram_of(gain: Arr) -> Arr:
@@ -71,8 +71,11 @@ def _shares(params: SafetyParams, own: Own, owner: Index, e: Arr, nb: Neighbours
     only), and the two shares add up to 1 (docs/safety.md, "Sharing the avoidance")."""
     if nb.gram is None:
         return params.share
-    ci = np.sqrt(np.maximum((e[:, :, None] * own.gram[owner] * e[:, None, :]).sum(axis=(1, 2)),
-                            0.0))
+    if own.gram is None:  # velocity commands: dt ‖e‖
+        ci = params.dt_s * np.sqrt((e * e).sum(axis=1))
+    else:
+        ci = np.sqrt(np.maximum((e[:, :, None] * own.gram[owner] * e[:, None, :])
+                                .sum(axis=(1, 2)), 0.0))
     cj = np.sqrt(np.maximum((e[:, :, None] * nb.gram * e[:, None, :]).sum(axis=(1, 2)), 0.0))
     tot = ci + cj
     out: Arr = np.where(tot > _TINY * (1.0 + (e * e).sum(axis=1)),
@@ -110,9 +113,7 @@ def own_of(params: SafetyParams, pos: Arr, u: Arr, vel: Arr | None, drift: Arr |
         step = np.linalg.norm(gain, ord=2, axis=(1, 2)) * unorm
     if drift is not None:
         step = step + np.sqrt((drift * drift).sum(axis=1))
-    gram = (gram_of(gain) if gain is not None
-            else np.broadcast_to((params.dt_s ** 2) * np.eye(dim), (P, dim, dim)))
-    return Own(pos, vel, drift, gain, lo, hi, step, gram)
+    return Own(pos, vel, drift, gain, lo, hi, step, None if gain is None else gram_of(gain))
 
 
 def _row_a(own: Own, owner: Index, e0: Arr, dt: float) -> Arr:
@@ -146,6 +147,12 @@ def _rows_first(params: SafetyParams, own: Own, owner: Index, e_pose: Arr, nb: N
         e0, ow = e_pose[keep], owner[keep]
         sh = share if isinstance(share, float) else share[keep]
         b = -(sh * kappa) * (dist[keep] ** 2 - d * d)
+        if nb.drift_m is not None and own.drift is not None:
+            # both drifts known: the pair's relative drift is shared too, so neither is
+            # left to stop alone a drift it can barely push against
+            rel = own.drift[ow] - nb.drift_m[keep]
+            b = b - sh * 2.0 * (e0 * rel).sum(axis=1)
+            return _row_a(own, ow, e0, dt), b, keep
     else:
         # unknown limits (inf) as a huge finite bound: no inf × 0, and such a disc is
         # simply everywhere

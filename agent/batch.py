@@ -31,12 +31,15 @@ from numpy.typing import NDArray
 from agent import trigger as trig
 from agent.coupling import edge_weights
 from agent.errors import PlantError
+from agent.guard import filter_swarm, guard_setup, swarm_poses
 from agent.observer import control_input, coupling_term, discretise_observer, observer_step, predict
 from agent.plant import LinearBackend, Plant, check_input
+from agent.safety import gram_of
 from agent.scenario import Scenario
 from agent.synthesis import Gains
 from agent.topology import active_graph_name, distances, range_update, stamp_ns
-from agent.wire import Beacon, LeaderState, Telemetry
+from agent.wire import Beacon, LeaderState, Pose, SafetyAction, Telemetry
+from sim_plant.linear import zoh_discretise
 
 __all__ = ["FollowerBatch", "HostPlants"]
 
@@ -117,6 +120,22 @@ class FollowerBatch:
         self._pos: slice | Idx = slice(lo, lo + len(self.pos)) if contiguous else self.pos
         self._cache: dict[str, _Used] = {}
         self._last: tuple[int, Arr, Arr, Arr, str, _Used, Arr] | None = None
+        # the safety filter, among the hosted followers (as the engine among all of them;
+        # the poses of followers hosted elsewhere are not exchanged yet: docs/safety.md)
+        self.guard = guard_setup(sc)
+        if self.guard is not None:
+            pos_l = list(sc.position)
+            self._Ad, self._Bd = np.zeros((p, n, n)), np.zeros((p, n, m_max))
+            self._CA, self._CB = np.zeros((p, d, n)), np.zeros((p, d, m_max))
+            for i, f in enumerate(self.ids):
+                self._Ad[i], self._Bd[i, :, :self.m[i]] = zoh_discretise(specs[f].A, specs[f].B,
+                                                                        sc.dt_s)
+                self._CA[i], self._CB[i, :, :self.m[i]] = specs[f].A[pos_l], specs[f].B[pos_l]
+            self._gram = gram_of(self._Bd[:, self.pos, :])
+            self._ptick: Idx = np.zeros(p, dtype=np.int64)
+            self._ppos, self._pvel, self._pdrift = (np.zeros((p, d)) for _ in range(3))
+            self._u_held: Arr = np.zeros((p, m_max))
+        self._records: list[Pose | SafetyAction] = []
 
     def _edge_set(self, g: str) -> _Edges:
         src, dst = [], []
@@ -278,6 +297,8 @@ class FollowerBatch:
         w = edge_weights(d, sc.coupling)
         z = coupling_term(SH[src], self.hat[dst], w, dst, len(self.ids))
         u = control_input(self.K1, self.K2, x, self.eta)
+        if self.guard is not None:
+            u = self._filter(k, x, u)
         self._last = (k, x, u, self.eta, gname, used, w)
         hold = sc.trigger.hold  # row by row: bit for bit what each core alone computes
         self.eta = observer_step(self.eta, z, sc.gamma, self.obs, hold, by_row=True)
@@ -287,6 +308,38 @@ class FollowerBatch:
             self.SH[self._fol_rows] = predict(self.SH[self._fol_rows], self.obs, hold,
                                               by_row=True)
         return u
+
+    def _filter(self, k: int, x: Arr, u: Arr) -> Arr:
+        """The safety filter on ``u`` as :class:`agent.engine.Engine` runs it (the same
+        calls, so the same bits), its records kept for :meth:`safety_records`."""
+        g = self.guard
+        assert g is not None
+        ts = self.epoch_ns + stamp_ns(k, self.sc.dt_s)
+        self._records = []
+        if k % g.every == 0:
+            self._ptick[:] = k
+            self._ppos = x[:, self.pos].copy()
+            self._pvel = (np.einsum("pdn,pn->pd", self._CA, x)
+                          + np.einsum("pdm,pm->pd", self._CB, self._u_held))
+            self._pdrift = np.einsum("pij,pj->pi", self._Ad, x)[:, self.pos] - self._ppos
+            seq = k // g.every + 1
+            self._records += [Pose(f, seq, k, ts, tuple(self._ppos[i].tolist()),
+                                   tuple(self._pvel[i].tolist()),
+                                   tuple(self._gram[i].ravel().tolist()),
+                                   tuple(self._pdrift[i].tolist()))
+                              for i, f in enumerate(self.ids)]
+        poses = swarm_poses(g, k, self._ptick, self._ppos, self._pvel, self._gram,
+                            self._pdrift, self.sc.dt_s)
+        safe, active, infeasible = filter_swarm(g, x, u, self._Ad, self._Bd, self.pos, poses)
+        self._records += [SafetyAction(self.ids[i], k, ts, tuple(u[i, :self.m[i]].tolist()),
+                                       bool(infeasible[i]))
+                          for i in np.flatnonzero(active).tolist()]
+        self._u_held = safe
+        return safe
+
+    def safety_records(self) -> list[Pose | SafetyAction]:
+        """The poses and safety records of the last :meth:`update`'s period."""
+        return [r for r in self._records if self.active[self.row[r.agent_id]]]
 
     def _used(self, es: _Edges, sel: Idx) -> _Used:
         return _Used(self._version, es.src[sel], es.dst[sel], self.sender_ids, len(self.ids))

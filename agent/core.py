@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 
 from agent import trigger as trig
 from agent.coupling import edge_weights
+from agent.guard import Guard, guard_setup
 from agent.observer import control_input, coupling_term, discretise_observer, observer_step, predict
 from agent.scenario import Scenario
 from agent.synthesis import Gains
@@ -27,7 +28,7 @@ from agent.topology import (
     range_update,
     stamp_ns,
 )
-from agent.wire import Beacon, LeaderState, Telemetry
+from agent.wire import Beacon, LeaderState, Pose, SafetyAction, Telemetry
 
 __all__ = ["FollowerCore", "LeaderCore"]
 
@@ -88,6 +89,11 @@ class FollowerCore:
         self.heard: dict[str, _Heard] = {}
         self.leaders: dict[str, LeaderState] = {}
         self.leader_ids = set(sc.leader_ids)
+        setup = guard_setup(sc)
+        #: the safety filter on u (None: ``safety.enabled`` false)
+        self.guard = None if setup is None else Guard(sc, setup, fid, epoch_ns)
+        #: what the filter did in the last :meth:`update`, to publish (None: nothing)
+        self.safety: SafetyAction | None = None
 
     @property
     def senders(self) -> set[str]:
@@ -109,6 +115,16 @@ class FollowerCore:
                    tuple(np.asarray(x, dtype=np.float64)[self.pos].tolist()),
                    trig.REASONS[int(reason)])
         return b
+
+    def pose(self, k: int, x: Arr) -> Pose | None:
+        """Period k: the pose to publish at ``t_k`` (at ``safety.rate_hz``), before
+        :meth:`update` of the same period."""
+        return None if self.guard is None else self.guard.pose(k, x)
+
+    def hear_pose(self, p: Pose) -> None:
+        """Another follower's pose, for the safety filter (the newest is kept)."""
+        if self.guard is not None:
+            self.guard.hear(p)
 
     def hear(self, b: Beacon, k: int | None = None) -> None:
         """A beacon to use from period ``k`` on (default: the beacon's own period). An
@@ -132,6 +148,8 @@ class FollowerCore:
         """Drop what was heard from an agent that left (its edges are then skipped)."""
         self.heard.pop(agent_id, None)
         self.leaders.pop(agent_id, None)
+        if self.guard is not None:
+            self.guard.forget(agent_id)
 
     def _sender_state(self, s: str, k: int) -> tuple[Arr, Arr] | None:
         if s in self.leader_ids:
@@ -146,9 +164,10 @@ class FollowerCore:
         return None if h is None else (h.hat[0], h.pos)
 
     def update(self, k: int, x: Arr, deadline_misses: int = 0) -> tuple[Arr, Telemetry]:
-        """Period k, steps 3-5: weights, coupling, ``u`` (held over the period), and the
-        observer advanced to ``t_{k+1}``. Returns ``u`` (m,) and the telemetry record
-        (its ``seq``: the newest beacon now, after period k's trigger check)."""
+        """Period k, steps 3-5: weights, coupling, ``u`` (held over the period) through the
+        safety filter (on the poses heard), and the observer advanced to ``t_{k+1}``.
+        Returns ``u`` (m,) and the telemetry record (its ``seq``: the newest beacon now,
+        after period k's trigger check); :attr:`safety` what the filter did."""
         sc = self.sc
         x = np.asarray(x, dtype=np.float64)
         own_pos = x[None][:, self.pos]
@@ -176,6 +195,10 @@ class FollowerCore:
         w = edge_weights(d, sc.coupling)
         z = coupling_term(hats, self.hat[zeros], w, zeros, 1)
         u = control_input(self.K1, self.K2, x[None], self.eta)
+        self.safety = None
+        if self.guard is not None:  # the poses of this period's pose period
+            safe, self.safety = self.guard.filter(k, x, u[0])
+            u = safe[None]
         tele = Telemetry(self.id, k, self.epoch_ns + stamp_ns(k, sc.dt_s), tuple(x.tolist()),
                          tuple(u[0].tolist()), tuple(self.eta[0].tolist()), gname,
                          dict(zip(senders, w.tolist(), strict=True)), deadline_misses,

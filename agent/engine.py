@@ -28,6 +28,7 @@ from agent import trigger as trig
 from agent.coupling import edge_weights
 from agent.errors import GraphError
 from agent.graph import unreached
+from agent.guard import filter_swarm, guard_setup, swarm_poses
 from agent.observer import (
     control_input,
     coupling_term,
@@ -35,6 +36,7 @@ from agent.observer import (
     observer_step,
     predict,
 )
+from agent.safety import gram_of
 from agent.scenario import Edge, Scenario
 from agent.synthesis import Gains
 from agent.topology import (
@@ -44,7 +46,16 @@ from agent.topology import (
     range_update,
     stamp_ns,
 )
-from agent.wire import Beacon, LeaderState, Telemetry, TopologyEvent, encode, key
+from agent.wire import (
+    Beacon,
+    LeaderState,
+    Pose,
+    SafetyAction,
+    Telemetry,
+    TopologyEvent,
+    encode,
+    key,
+)
 from sim_plant.linear import step_batch, zoh_discretise
 
 __all__ = ["Engine", "EngineResult", "Sink"]
@@ -105,6 +116,14 @@ class Engine:
             self.K1[i, :m], self.K2[i, :m] = gains[f.id].K1, gains[f.id].K2
         self.edge_sets = {g: _EdgeSet(g, es, index) for g, es in sc.topology.graphs.items()}
         self.pos = np.array(sc.position, dtype=np.int64)
+        self.guard = guard_setup(sc)
+        self.CA = np.array([f.A[list(sc.position)] for f in sc.followers])  # (p, d, n)
+        self.CB = np.zeros((p, len(sc.position), m_max))
+        for i, f in enumerate(sc.followers):
+            self.CB[i, :, : f.B.shape[1]] = f.B[list(sc.position)]
+        #: per follower, periods its safety filter changed u, and braked
+        self.safety_active = np.zeros(p, dtype=np.int64)
+        self.safety_infeasible = np.zeros(p, dtype=np.int64)
 
     def run(self, sink: Sink | None = None, progress: Callable[[int], None] | None = None,
             ticks: int | None = None) -> EngineResult:
@@ -145,6 +164,13 @@ class Engine:
             return fire, reasons
 
         fire, reasons = decide(0, x, eta) if K > 0 else (np.zeros(p, dtype=bool), None)
+        guard = self.guard
+        npos = len(sc.position)
+        pose_tick = np.zeros(p, dtype=np.int64)
+        pose_pos, pose_vel = np.zeros((p, npos)), np.zeros((p, npos))
+        pose_drift = np.zeros((p, npos))
+        gram = gram_of(self.Bd[:, self.pos, :])
+        u_held = np.zeros((p, self.K1.shape[1]))
         for k in range(K):
             ts = stamp_ns(k, sc.dt_s)
             # 1. leaders
@@ -186,10 +212,33 @@ class Engine:
             w = edge_weights(d, sc.coupling)
             hats = np.concatenate([H, v])
             Z = coupling_term(hats[src], H[dst], w, dst, p)
-            # 4. control and exact advance
+            # 4. control, the safety filter on the poses of the newest pose period, and
+            # the exact advance
             u = control_input(self.K1, self.K2, x, eta)
             record = sink is not None and k % sc.record_every == 0
             x_k, eta_k = x, eta
+            if guard is not None:
+                if k % guard.every == 0:
+                    pose_tick[:] = k
+                    pose_pos = x[:, self.pos].copy()
+                    pose_vel = (np.einsum("pdn,pn->pd", self.CA, x)
+                                + np.einsum("pdm,pm->pd", self.CB, u_held))
+                    pose_drift = np.einsum("pij,pj->pi", self.Ad, x)[:, self.pos] - pose_pos
+                    if sink is not None:
+                        self._poses(sink, k, ts, pose_pos, pose_vel, gram, pose_drift)
+                poses = swarm_poses(guard, k, pose_tick, pose_pos, pose_vel, gram, pose_drift,
+                                    sc.dt_s)
+                u_nom = u
+                u, active, infeasible = filter_swarm(guard, x, u, self.Ad, self.Bd, self.pos,
+                                                     poses)
+                self.safety_active += active
+                self.safety_infeasible += infeasible
+                u_held = u
+                if sink is not None:
+                    for f in np.flatnonzero(active).tolist():
+                        rec_s = SafetyAction(fids[f], k, ts, tuple(u_nom[f, : self.m[f]].tolist()),
+                                             bool(infeasible[f]))
+                        sink(key(swarm, "safety", fids[f]), "safety", ts, encode(rec_s))
             x = step_batch(self.Ad, self.Bd, x, u)
             eta = observer_step(eta, Z, sc.gamma, obs, hold)
             Zh = predict(Z, obs, hold)
@@ -203,6 +252,15 @@ class Engine:
             if progress is not None:
                 progress(k)
         return EngineResult(K, x, eta, v, broadcasts, graphs_used)
+
+    def _poses(self, sink: Sink, k: int, ts: int, pos: Arr, vel: Arr, gram: Arr,
+               drift: Arr) -> None:
+        swarm, fids = self.sc.swarm, self.sc.follower_ids
+        seq = k // self.guard.every + 1 if self.guard is not None else 0
+        for i in range(self.p):
+            rec = Pose(fids[i], seq, k, ts, tuple(pos[i].tolist()), tuple(vel[i].tolist()),
+                       tuple(gram[i].ravel().tolist()), tuple(drift[i].tolist()))
+            sink(key(swarm, "pose", fids[i]), "pose", ts, encode(rec))
 
     def _telemetry(self, sink: Sink, k: int, ts: int, x: Arr, u: Arr, eta: Arr, gname: str,
                    src: NDArray[np.int64], dst: NDArray[np.int64], w: Arr,

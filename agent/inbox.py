@@ -33,6 +33,7 @@ from agent.wire import (
     Command,
     Dims,
     LeaderState,
+    Pose,
     Record,
     Telemetry,
     VehicleEvent,
@@ -97,6 +98,7 @@ class Inbox:
         self.cond = threading.Condition()
         self.beacons: dict[str, dict[int, Beacon]] = {}
         self.leaders: dict[str, dict[int, LeaderState]] = {}
+        self.poses: dict[str, dict[int, Pose]] = {}  # follower -> tick -> its pose
         self.named: dict[str, dict[int, int]] = {}  # follower -> tick -> Telemetry.seq
         self.first_tele: dict[str, tuple[int, int]] = {}  # follower -> (tick, seq) first heard
         self.progress: dict[str, int] = {}  # follower -> newest telemetry tick
@@ -193,6 +195,12 @@ class Inbox:
             if needs is not None:
                 needs.leaders.discard((rec.agent_id, rec.tick))
                 needs.heard_from.discard(rec.agent_id)
+        elif isinstance(rec, Pose):
+            per_p = self.poses.setdefault(rec.agent_id, {})
+            per_p[rec.tick] = rec
+            if self.keep is not None:
+                while len(per_p) > self.keep:
+                    del per_p[min(per_p)]
         elif isinstance(rec, VehicleState):
             self.vehicles[rec.agent_id] = rec
         elif isinstance(rec, Command):

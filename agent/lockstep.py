@@ -348,6 +348,8 @@ class _Lockstep:
             for tele in batch.telemetry():
                 if h.publish(tele.agent_id, tele):
                     h.stats[tele.agent_id].ticks += 1
+            for rec in batch.safety_records():
+                h.publish(rec.agent_id, rec)
             self._failed(failing)
             for b in pending:
                 if b.agent_id not in h.out and h.publish(b.agent_id, b):

@@ -147,6 +147,11 @@ def follower_realtime(sc: Scenario, fid: str, gains: Gains, plant: Plant,
         return
     epoch, period_ns = start.stamp_ns, round(sc.dt_s * 1e9 / speed)
     core = FollowerCore(sc, gains, fid, epoch_ns=epoch)
+    if core.guard is not None:  # on the wall clock: the [vehicle]'s setpoints as such
+        if vehicle is not None:
+            core.guard.fly_vehicle(speed)  # and its poses as old as its measurements
+        else:
+            core.guard.use_setpoints()
     spec = next(f for f in sc.followers if f.id == fid)
     bus_limit_s = wall_limit_s(spec.vehicle.bus_timeout_s if spec.vehicle else 3.0, speed)
     senders = core.senders
@@ -175,6 +180,10 @@ def follower_realtime(sc: Scenario, fid: str, gains: Gains, plant: Plant,
             fresh = [max(per.values(), key=lambda b: b.seq) for s, per in inbox.beacons.items()
                      if per and s != fid]
             states = [per_l[max(per_l)] for per_l in inbox.leaders.values() if per_l]
+            # the newest of each of period k or before (one sent ahead waits its period)
+            poses = [per_p[max(t for t in per_p if t <= k or vehicle is not None)]
+                     for s, per_p in inbox.poses.items()
+                     if s != fid and any(t <= k or vehicle is not None for t in per_p)]
             heard = max([inbox.last_heard.get(s, 0.0) for s in senders] + [engaged_at])
         if vehicle is not None:
             assert emit is not None
@@ -190,18 +199,28 @@ def follower_realtime(sc: Scenario, fid: str, gains: Gains, plant: Plant,
         for ls in states:
             if ls.tick <= k:
                 core.hear_leader(ls)
+        for pose in poses:  # aged by whole periods (agent.guard)
+            core.hear_pose(pose)
         x = plant.state()
         mine = core.trigger(k, x)
         if mine is not None:
             stats.broadcasts += 1
             publish(key(swarm, "beacon", fid), encode(mine))
+        if (vehicle is not None or k == 0) and (own := core.pose(k, x)) is not None:
+            publish(key(swarm, "pose", fid), encode(own))
         u, tele = core.update(k, x, stats.deadline_misses)
         if vehicle is None:
             check_input(fid, u)
             plant.apply(u)
+            # a plant that is a model is at x(t_{k+1}) now: its pose of period k + 1 goes
+            # out at once, so the others' period k + 1 has it fresh, as in lockstep
+            if k + 1 < sc.ticks and (nxt := core.pose(k + 1, plant.state())) is not None:
+                publish(key(swarm, "pose", fid), encode(nxt))
         elif vehicle.engaged:
             vehicle.apply(u)  # a vehicle checks u itself: a bad one holds, never sent
         publish(key(swarm, "telemetry", fid), encode(tele))
+        if core.safety is not None:
+            publish(key(swarm, "safety", fid), encode(core.safety))
         stats.ticks += 1
         if time.time_ns() > (periods.deadline(due) if vehicle is not None else due + period_ns):
             stats.deadline_misses += 1  # the period's work ended after its deadline
@@ -269,6 +288,8 @@ def host_realtime(host: Host, plants: dict[str, Plant]) -> None:
         u = batch.update(k, x)
         for a, exc in hp.apply(u, batch.m).items():
             host.leave(a, exc)
+        for rec in batch.safety_records():
+            host.publish(rec.agent_id, rec)
         for tele in batch.telemetry(misses):
             if host.publish(tele.agent_id, tele):
                 i = batch.row[tele.agent_id]

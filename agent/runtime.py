@@ -123,7 +123,8 @@ def run_follower(sc: Scenario, fid: str, bus: Bus, plant_uri: str | None = None,
         kind = "leader" if sender in sc.leader_ids else "beacon"
         k = key(swarm, kind, sender)
         bus.subscribe(k, inbox.subscriber(k))
-    for k in (f"corral/{swarm}/vehicle/*", key(swarm, "cmd", fid)):
+    for k in (f"corral/{swarm}/vehicle/*", key(swarm, "cmd", fid),
+              *([f"corral/{swarm}/pose/*"] if sc.safety.enabled else [])):  # the filter's
         bus.subscribe(k, inbox.subscriber(k))
     bus.declare_alive(key(swarm, "alive", fid))
     with plant:

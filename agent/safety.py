@@ -170,7 +170,9 @@ class Neighbours:
     now, ``speed_max_m_s`` and ``accel_max_m_s2`` (k,) their limits (inf: unknown),
     ``cooperative`` (k,) whether each runs this filter too (and takes its share);
     ``gram`` (k, d, d) or None: each one's reach ``Γ Γᵀ`` (:func:`gram_of`), which splits a
-    pair's condition by who can move along it (None: ``share`` each)."""
+    pair's condition by who can move along it (None: ``share`` each); ``drift_m`` (k, d)
+    or None: each one's displacement without command over the period of its pose, which,
+    with every pose fresh, shares the pair's relative drift as well."""
 
     position_m: Arr
     velocity_m_s: Arr
@@ -179,6 +181,7 @@ class Neighbours:
     accel_max_m_s2: Arr
     cooperative: Mask
     gram: Arr | None = None
+    drift_m: Arr | None = None
 
     def __post_init__(self) -> None:
         k = self.age_s.shape[0]
@@ -193,6 +196,9 @@ class Neighbours:
         if self.gram is not None and self.gram.shape != (k, d, d):
             raise SafetyError(f"safety: expected neighbour reach {(k, d, d)}, found "
                               f"{self.gram.shape}")
+        if self.drift_m is not None and self.drift_m.shape != (k, d):
+            raise SafetyError(f"safety: expected neighbour drifts {(k, d)}, found "
+                              f"{self.drift_m.shape}")
         if not (self.age_s >= 0).all():
             raise SafetyError(f"safety: expected pose ages >= 0, found {self.age_s.tolist()}")
 
@@ -205,7 +211,8 @@ class Neighbours:
         """The rows ``idx`` (in that order)."""
         return Neighbours(self.position_m[idx], self.velocity_m_s[idx], self.age_s[idx],
                           self.speed_max_m_s[idx], self.accel_max_m_s2[idx],
-                          self.cooperative[idx], None if self.gram is None else self.gram[idx])
+                          self.cooperative[idx], None if self.gram is None else self.gram[idx],
+                          None if self.drift_m is None else self.drift_m[idx])
 
 
 @dataclass(frozen=True)
@@ -335,7 +342,8 @@ def filter_batch(params: SafetyParams, position: Arr, u: Arr, *, velocity: Arr |
     the others' braking capacity (default: the same as each follower's). ``poses``: every
     follower's last pose as the others hold it (P rows; default: this instant's positions
     and velocities, age 0, cooperative, unknown speed limits); the reach of each (its
-    ``gram``) is taken from ``gain`` unless the poses carry it. Per follower, the same rows
+    ``gram``) and its drift are taken from ``gain`` and ``drift`` unless the poses carry
+    them. Per follower, the same rows
     and the same solution as :func:`filter_command` given the others' rows of ``poses``
     (in index order) as neighbours.
     """
@@ -348,8 +356,10 @@ def filter_batch(params: SafetyParams, position: Arr, u: Arr, *, velocity: Arr |
         amax = params.brake_accel_m_s2 if accel_max_m_s2 is None else accel_max_m_s2
         poses = Neighbours(pos, vel if vel is not None else np.zeros((P, dim)), np.zeros(P),
                            np.full(P, np.inf), np.full(P, amax), np.ones(P, dtype=bool))
-    if poses.gram is None:
+    if poses.gram is None and own.gram is not None:
         poses = dataclasses.replace(poses, gram=own.gram)
+    if poses.drift_m is None and own.drift is not None:
+        poses = dataclasses.replace(poses, drift_m=own.drift)
     if poses.age_s.shape != (P,):
         raise SafetyError(f"safety: expected the poses of {P} followers, found "
                           f"{poses.age_s.shape[0]}")

@@ -24,6 +24,7 @@ import numpy as np
 from msgspec import Meta
 from numpy.typing import NDArray
 
+from agent._safety_table import SafetySpec, fit_safety
 from agent._validation import (
     ID_TEXT,
     Id,
@@ -41,7 +42,7 @@ from agent.overrides import apply_overrides, parse_override, read_scenario_file
 from agent.vehicle import GeofenceSpec, VehicleSpec
 
 __all__ = [
-    "CouplingSpec", "Edge", "FollowerSpec", "LeaderSpec", "Scenario", "TopologySpec",
+    "CouplingSpec", "Edge", "FollowerSpec", "LeaderSpec", "SafetySpec", "Scenario", "TopologySpec",
     "TriggerSpec",
     "load_scenario",
 ]
@@ -134,6 +135,7 @@ class _File(Table, frozen=True):
     coupling: CouplingSpec = CouplingSpec()
     trigger: TriggerSpec = TriggerSpec()
     vehicle: VehicleSpec | None = None
+    safety: SafetySpec = SafetySpec()
 
 
 class Scenario(_File, frozen=True, kw_only=True):
@@ -236,6 +238,7 @@ def _prepare(raw: Any, src: str) -> dict[str, Any]:
     trig = doc.get("trigger")
     if isinstance(trig, dict) and trig.get("max_silence_s") in (0, "none", False):
         trig["max_silence_s"] = None  # no heartbeat
+    fit_safety(doc)
     return doc
 
 
@@ -321,6 +324,8 @@ def _check(f: _File, doc: dict[str, Any], src: str) -> None:
          f"expected a dwell time of at least dt_s ({f.dt_s:g} s), found {topo.dwell_s:g}")
     need(topo.switching != "range" or math.isfinite(topo.radius), "topology.radius",
          "expected a radius (m) with switching = \"range\"")
+    for problem in f.safety.problems(f.dt_s):
+        raise ScenarioError(f"{src}: {problem}")
     if (v := f.vehicle) is None:
         return
     for problem in v.problems(n, f.followers[0].B.shape[1], doc["vehicle"].get("geofence", {})):

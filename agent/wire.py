@@ -30,9 +30,9 @@ __all__ = [  # noqa: RUF022 (plain sorted())
     "ACK_PHASES", "Ack", "AckPhase", "Action", "Beacon", "CLOCK_PHASES", "COMMAND_ACTIONS",
     "ClockPhase", "ClockTick", "Command", "Dims", "EventKind", "ID_PATTERN", "KIND_OF_SCHEMA",
     "LIFECYCLE_STATES", "LeaderState", "LifecycleChange", "LifecycleState", "MAX_PAYLOAD_BYTES",
-    "Presence", "Reason", "Record", "SCHEMA_VERSION", "TRIGGER_REASONS", "Telemetry",
-    "TopologyEvent", "VEHICLE_EVENTS", "VehicleEvent", "VehicleState", "decode", "decode_keyed",
-    "encode", "json_schema", "key", "parse_key",
+    "Pose", "Presence", "Reason", "Record", "SCHEMA_VERSION", "SafetyAction", "TRIGGER_REASONS",
+    "Telemetry", "TopologyEvent", "VEHICLE_EVENTS", "VehicleEvent", "VehicleState", "decode",
+    "decode_keyed", "encode", "json_schema", "key", "parse_key",
 ]
 
 SCHEMA_VERSION: Final = 1
@@ -112,6 +112,31 @@ class Telemetry(_Record, frozen=True):
     weights: dict[Id, Annotated[float, Meta(ge=0.0)]]
     deadline_misses: Count = 0
     seq: Count = 0
+
+
+class Pose(_Record, frozen=True):
+    """A follower's position and velocity at ``stamp_ns`` (period ``tick``), at the fixed
+    rate ``safety.rate_hz``, apart from its beacons, for the others' safety filters;
+    ``reach``: ``Γ Γᵀ`` of its one-period command map, row-major; ``drift``: how far its
+    plant moves over the period without command (empty: not known; docs/safety.md)."""
+    agent_id: Id
+    seq: Count
+    tick: Count
+    stamp_ns: Count
+    position: PosVec
+    velocity: PosVec
+    reach: tuple[float, ...] = ()
+    drift: tuple[float, ...] = ()
+
+
+class SafetyAction(_Record, frozen=True):
+    """A period in which a follower's safety filter changed the controller's ``u_nominal``
+    (the telemetry's ``u`` is what it sent); ``braked``: nothing met every constraint."""
+    agent_id: Id
+    tick: Count
+    stamp_ns: Count
+    u_nominal: UVec
+    braked: bool
 
 
 class TopologyEvent(_Record, frozen=True):
@@ -202,11 +227,12 @@ class Command(_Record, frozen=True):
 
 
 Record = (Beacon | LeaderState | Telemetry | TopologyEvent | ClockTick | Ack | Presence
-          | VehicleState | LifecycleChange | VehicleEvent | Command)
+          | VehicleState | LifecycleChange | VehicleEvent | Command | Pose | SafetyAction)
 _TYPES: Final[dict[str, type[Record]]] = {  # kind (as in its key) -> type, and type.kind
     "beacon": Beacon, "leader": LeaderState, "telemetry": Telemetry, "topology": TopologyEvent,
     "clock": ClockTick, "ack": Ack, "presence": Presence, "vehicle": VehicleState,
-    "lifecycle": LifecycleChange, "event": VehicleEvent, "cmd": Command}
+    "lifecycle": LifecycleChange, "event": VehicleEvent, "cmd": Command, "pose": Pose,
+    "safety": SafetyAction}
 for _kind, _type in _TYPES.items():
     _type.kind = _kind
 _DECODERS: Final = {k: msgspec.json.Decoder(t | _Version0) for k, t in _TYPES.items()}

@@ -294,7 +294,8 @@ COLUMNS: dict[str, tuple[str, ...]] = {
                 "sim_cpu_pct", "load1", "sustained"),
     "safety": ("what", "neighbours", "kind", "followers", "us_call", "us_min", "us_max",
                "active", "qps", "infeasible", "err_max", "viol_max", "wrong",
-               "neighbours_mean", "ms_period", "us_follower"),
+               "neighbours_mean", "ms_period", "us_follower", "beacons_per_follower_s",
+               "poses_per_follower_s", "safetys_per_follower_s", "pose_bytes_mean"),
 }
 
 

@@ -25,6 +25,9 @@ neighbours in range, ``d_safe`` 0.5 m, ``radius`` 3 m, α 5/s, dt 0.01 s, input 
 * ``batch``: :func:`agent.safety.filter_batch` for a whole swarm at once (the engine's
   call), 10 to 10,000 followers at a density of about 8 neighbours in range each; µs per
   follower-period.
+* ``traffic``: the added traffic per follower per second -- poses and safety records --
+  beside the beacons (broadcasts), from a ``corral sim`` run of the paper (without
+  switching) and of the quad swarm, with their mean sizes in bytes.
 
     python -m bench.bench_safety [--quick]
 """
@@ -88,7 +91,7 @@ def _unfiltered(calls: int, repeats: int) -> tuple[float, float, float]:
     from agent.scenario import load_scenario
     from agent.synthesis import synthesise
 
-    sc = load_scenario(ROOT / "scenarios" / "paper.toml")
+    sc = load_scenario(ROOT / "scenarios" / "paper.toml", ["safety.enabled=false"])
     core = FollowerCore(sc, synthesise(sc)["F1"], "F1")
     x = np.array(sc.followers[0].x0, dtype=np.float64)
 
@@ -328,8 +331,39 @@ def bench_batch(quick: bool) -> list[dict[str, Any]]:
     return rows
 
 
+def bench_traffic(quick: bool) -> list[dict[str, Any]]:
+    """The added traffic, per follower per second of scenario time, beside the beacons:
+    poses (``safety.rate_hz``) and safety records (periods the filter changed u), from
+    one ``corral sim`` run of each scenario (its recorded records counted, bytes too)."""
+    from agent.engine import Engine
+    from agent.scenario import load_scenario
+    from agent.synthesis import synthesise
+
+    rows: list[dict[str, Any]] = []
+    for name, over in (("paper", ["topology.switching=fixed"]), ("quad-swarm", [])):
+        sc = load_scenario(ROOT / "scenarios" / f"{name}.toml",
+                           [*over, *(["duration_s=5"] if quick else [])])
+        count: dict[str, list[int]] = {}
+
+        def sink(topic: str, kind: str, ts: int, payload: bytes,
+                 count: dict[str, list[int]] = count) -> None:
+            c = count.setdefault(kind, [0, 0])
+            c[0] += 1
+            c[1] += len(payload)
+
+        Engine(sc, synthesise(sc)).run(sink=sink)
+        per = len(sc.followers) * sc.ticks * sc.dt_s
+        row: dict[str, Any] = {"what": "traffic", "kind": name}
+        for kind in ("beacon", "pose", "safety"):
+            n, size = count.get(kind, [0, 0])
+            row[f"{kind}s_per_follower_s"] = n / per
+            row[f"{kind}_bytes_mean"] = size / n if n else None
+        rows.append(row)
+    return rows
+
+
 def run(quick: bool) -> list[dict[str, Any]]:
-    return bench_filter(quick) + bench_solvers(quick) + bench_batch(quick)
+    return bench_filter(quick) + bench_solvers(quick) + bench_batch(quick) + bench_traffic(quick)
 
 
 def main() -> int:

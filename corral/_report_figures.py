@@ -2,8 +2,9 @@
 
 State trajectories per component with the leaders (the paper's Figs 3-4), observer
 errors ``eta - x`` (Figs 5-6), the event instants per follower (Fig 7), the coupling
-weights over time, the hull distance on a log scale, the graph schedule, the plane
-trajectories with the leaders' hull, and the plane's animated GIF. Each returns a
+weights over time, the hull distance on a log scale, the graph schedule, every pair's
+distance with the safety filter's d_safe, the plane trajectories with the leaders'
+hull, and the plane's animated GIF. Each returns a
 :class:`~matplotlib.figure.Figure` drawn on matplotlib's Agg canvas directly (no pyplot
 global state); :func:`save` writes one.
 """
@@ -21,7 +22,7 @@ from numpy.typing import NDArray
 
 from agent.wire import Telemetry
 from corral.session import Session
-from corral.summary import Series
+from corral.summary import Series, pairwise_distances
 
 FloatArray = NDArray[np.float64]
 _DPI = 100
@@ -104,6 +105,23 @@ def hull(series: Series) -> Figure:
     axes[0].set_title("Distance to the leaders' convex hull (gaps: inside)")
     axes[0].legend(loc="upper right", ncol=min(8, len(series.followers)), fontsize="small")
     axes[-1].set_xlabel("t (s)")
+    return fig
+
+
+def separation(series: Series, d_safe_m: float | None) -> Figure:
+    fig, (ax,) = _figure(1, height=3.2)
+    dist, names = pairwise_distances(series)
+    for c, (a, b) in enumerate(names):
+        ax.plot(series.t, dist[:, c], label=f"{a}–{b}", color=f"C{c % 10}", linewidth=1.0)
+    if d_safe_m is not None:
+        ax.axhline(d_safe_m, color="red", linestyle="--", linewidth=1.2,
+                   label=f"d_safe {d_safe_m:g}")
+    ax.set_yscale("log")
+    ax.set_ylabel("distance")
+    ax.set_xlabel("t (s)")
+    ax.set_title("Distance between every two followers (in the plane of position)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(loc="upper right", ncol=min(6, len(names) + 1), fontsize="small")
     return fig
 
 

@@ -27,7 +27,7 @@ from agent.coupling import edge_weights
 from agent.observer import predict
 from agent.scenario import Scenario
 from agent.topology import active_graph_name, distances
-from agent.wire import Beacon, ClockTick, LeaderState, Telemetry
+from agent.wire import Beacon, ClockTick, LeaderState, Pose, Telemetry
 from corral.session import Session
 
 Arr = NDArray[np.float64]
@@ -51,9 +51,12 @@ class RecordIndex:
         self.beacon_seq: dict[str, dict[int, Beacon]] = {}
         self.leader_at: dict[str, dict[int, LeaderState]] = {}
         self.updates: dict[int, dict[str, int]] = {}
+        self.poses: dict[str, dict[int, Pose]] = {}  # agent -> tick -> its pose
         for msg in session.messages:
             r = msg.record
-            if isinstance(r, Telemetry):
+            if isinstance(r, Pose):
+                self.poses.setdefault(r.agent_id, {}).setdefault(r.tick, r)
+            elif isinstance(r, Telemetry):
                 self.tele.setdefault(r.agent_id, {}).setdefault(r.tick, r)
             elif isinstance(r, Beacon):
                 self.beacon_at.setdefault(r.agent_id, {}).setdefault(r.tick, r)

@@ -89,7 +89,15 @@ def _verdict_html(summary: dict[str, Any]) -> str:
         ("broadcasts per follower per second",
          f"{_num(bps)} against {_num(periodic)} periodic"
          + (f" ({100 * frac:.0f}%)" if isinstance(frac, float) else "")),
-        ("minimum distance between two followers", _num(summary.get("min_pairwise_distance"))),
+        ("minimum distance between two followers", _num(summary.get("min_pairwise_distance"))
+         + (f" (3-D, vehicles: {_num(summary['min_pairwise_distance_3d'])})"
+            if summary.get("min_pairwise_distance_3d") is not None else "")),
+        ("safety filter", "off" if summary.get("d_safe_m") is None else
+         f"d_safe {_num(summary.get('d_safe_m'))}; changed u in "
+         + ", ".join(f"{html.escape(f)} {100 * v:.0f}%"
+                     for f, v in (summary.get("safety_active_fraction") or {}).items()
+                     if isinstance(v, float))
+         + f" of the periods; braked {summary.get('safety_infeasible') or 0} times"),
         ("final containment error ‖x − (W⊗I)v‖", _num(summary.get("containment_error_final"))),
         ("graphs used", html.escape(", ".join(summary.get("graphs_used") or [])) +
          f" ({summary.get('topology_switches', 0)} topology "
@@ -206,6 +214,11 @@ def write_report(session_path: str | os.PathLike[str], out_dir: str | os.PathLik
          lambda: plots.hull(series)),
         ("graphs.png", "Graph schedule", "", lambda: plots.graphs(series)),
     ]
+    if len(series.followers) >= 2:
+        d_safe = summary.get("d_safe_m")
+        figures.append(("separation.png", "Separation", "the safety filter keeps d_safe "
+                        "(dashed; docs/safety.md)" if d_safe else "no safety filter ran",
+                        lambda: plots.separation(series, d_safe)))
     if len(series.position) >= 2:
         figures.append(("plane.png", "Plane trajectories", "", lambda: plots.plane(series)))
     sections: list[str] = []

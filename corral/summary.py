@@ -2,7 +2,9 @@
 
 The same code summarises every kind of run (in-process sim, lockstep, realtime): it
 reads the MCAP file, aligns telemetry and leader states by ``tick``, and computes the
-containment metrics of :mod:`agent.metrics`. A tick counts when every follower's
+containment metrics of :mod:`agent.metrics` and the separation the safety filter kept
+(every pair's distance in the plane of ``position``; vehicles' in 3-D from their
+``VehicleState``; the periods each follower's filter changed ``u``). A tick counts when every follower's
 telemetry and every leader's state for it were recorded; others are counted as
 incomplete and left out -- except that a follower which left the run for good (its
 liveliness went, or ``corral swarm`` recorded its exit, and others went on) is not
@@ -37,9 +39,11 @@ from agent.wire import (
     ClockTick,
     LeaderState,
     Presence,
+    SafetyAction,
     Telemetry,
     TopologyEvent,
     VehicleEvent,
+    VehicleState,
 )
 from corral.session import Session, SessionMeta, read_session
 
@@ -47,6 +51,7 @@ __all__ = [
     "Departure",
     "Series",
     "load_series",
+    "pairwise_distances",
     "summarize",
     "summarize_session",
     "summary_json",
@@ -96,6 +101,12 @@ class Series:
     deadline_misses: dict[str, int]
     n_incomplete_ticks: int
     left: tuple[Departure, ...] = ()
+    #: (T, p) what the safety filter did each period: 1 changed u, 2 braked, 0 let it
+    #: through, -1 no telemetry (None: no filter ran)
+    safety: NDArray[np.int8] | None = None
+    #: per follower, its vehicle's (stamp_ns, north, east, down) while engaged (flying
+    #: the controller's commands), as its bridge heard it
+    vehicle_ned: dict[str, FloatArray] | None = None
 
     @property
     def followers(self) -> tuple[str, ...]:
@@ -161,8 +172,14 @@ def load_series(session: Session) -> Series:
     presence: dict[str, list[Presence]] = {}
     exits: dict[str, VehicleEvent] = {}
     stopped = False  # the clock's stop seen (messages are in the order recorded)
+    ned: dict[str, list[tuple[float, ...]]] = {}
+    acted: dict[tuple[int, int], bool] = {}  # (tick, follower) -> braked
     for msg in session.messages:
         rec = msg.record
+        if isinstance(rec, SafetyAction) and rec.agent_id in fidx:
+            acted[rec.tick, fidx[rec.agent_id]] = rec.braked
+        if isinstance(rec, VehicleState) and rec.agent_id in fidx and rec.lifecycle == "engaged":
+            ned.setdefault(rec.agent_id, []).append((float(rec.stamp_ns), *rec.position_ned_m))
         if isinstance(rec, ClockTick) and rec.phase == "stop":
             stopped = True
         elif isinstance(rec, Presence) and not stopped:  # after the stop, all leave
@@ -203,6 +220,7 @@ def load_series(session: Session) -> Series:
     v = np.full((t_count, q, nv), np.nan)
     w = np.full((t_count, p, q), np.nan)
     stamps = np.zeros(t_count, dtype=np.int64)
+    safety = np.full((t_count, p), -1, dtype=np.int8)
     graphs: list[str] = []
     w_cache: dict[tuple[tuple[str, tuple[tuple[str, float], ...]], ...], FloatArray] = {}
     for row, k in enumerate(complete):
@@ -210,6 +228,8 @@ def load_series(session: Session) -> Series:
         for r in recs:
             i = fidx[r.agent_id]
             x[row, i], eta[row, i], u[row, i] = r.x, r.eta, r.u
+            braked = acted.get((k, i))
+            safety[row, i] = 0 if braked is None else 2 if braked else 1
         for j in range(q):
             v[row, j] = lead[k][j].v
         stamps[row] = min(r.stamp_ns for r in recs)
@@ -236,6 +256,8 @@ def load_series(session: Session) -> Series:
         n_incomplete_ticks=len(all_ticks) - t_count,
         left=tuple(Departure(d.agent, (round(d.t_s) - t0) / 1e9, d.last_tick, d.reason)
                    for d in left),
+        safety=safety if _filtered(meta.scenario) else None,
+        vehicle_ned={a: np.array(rows) for a, rows in ned.items()},
     )
 
 
@@ -352,6 +374,18 @@ def _hull_block(series: Series, which: str) -> tuple[dict[str, dict[str, float |
     return per, worst
 
 
+def pairwise_distances(series: Series) -> tuple[FloatArray, list[tuple[str, str]]]:
+    """(T, pairs) the distance between every two followers in the plane of ``position``
+    at each recorded period, with the pairs (NaN once one has left)."""
+    pos = series.positions("x")
+    p = pos.shape[1]
+    ii, jj = np.triu_indices(p, k=1)
+    names = [(series.followers[i], series.followers[j]) for i, j in zip(ii, jj, strict=True)]
+    if len(pos) == 0:
+        return np.zeros((0, len(names))), names
+    return np.linalg.norm(pos[:, ii] - pos[:, jj], axis=2), names
+
+
 def _min_pairwise(series: Series) -> float | None:
     """The least distance between two followers at any tick (those still there)."""
     pos = series.positions("x")
@@ -366,10 +400,53 @@ def _min_pairwise(series: Series) -> float | None:
                 d, _ = cKDTree(at).query(at, k=2)
                 best = min(best, float(d[:, 1].min()))
         return _num(best) if np.isfinite(best) else None
-    ii, jj = np.triu_indices(p, k=1)
-    dist = np.linalg.norm(pos[:, ii] - pos[:, jj], axis=2)
+    dist, _ = pairwise_distances(series)
     finite = dist[np.isfinite(dist)]
     return _num(finite.min()) if len(finite) else None
+
+
+#: two vehicles' states further apart in time than this are not compared
+_NED_SKEW_NS = 0.25e9
+
+
+def _min_pairwise_3d(series: Series) -> float | None:
+    """Vehicles: the least 3-D distance between two vehicles, each at its newest state
+    when the other's is recorded (within a quarter second)."""
+    ned = series.vehicle_ned or {}
+    if len(ned) < 2:
+        return None
+    rows = sorted((float(r[0]), a, r[1:]) for a, arr in ned.items() for r in arr)
+    last: dict[str, tuple[float, FloatArray]] = {}
+    best = math.inf
+    for t, a, p in rows:
+        last[a] = (t, p)
+        for b, (tb, pb) in last.items():
+            if b != a and t - tb <= _NED_SKEW_NS:
+                best = min(best, float(np.linalg.norm(p - pb)))
+    return best if math.isfinite(best) else None
+
+
+def _filtered(scenario: dict[str, Any]) -> bool:
+    sf = scenario.get("safety") if isinstance(scenario, dict) else None
+    return isinstance(sf, dict) and bool(sf.get("enabled"))
+
+
+def _safety_block(series: Series) -> tuple[dict[str, float | None] | None, int | None]:
+    """Per follower, the fraction of its recorded periods in which the safety filter
+    changed ``u`` (braking included); and how many periods braked. None: no filter."""
+    sf = series.safety
+    if sf is None:
+        return None, None
+    seen = sf >= 0
+    frac = {f: (_num((sf[:, i] > 0).sum() / seen[:, i].sum()) if seen[:, i].any() else None)
+            for i, f in enumerate(series.followers)}
+    return frac, int((sf == 2).sum())
+
+
+def _d_safe(scenario: dict[str, Any]) -> float | None:
+    """The separation the session's safety filter kept (None: none ran)."""
+    d = scenario["safety"].get("d_safe_m") if _filtered(scenario) else None
+    return float(d) if isinstance(d, int | float) else None
 
 
 def _scenario_name(scenario: dict[str, Any]) -> str | None:
@@ -394,6 +471,7 @@ def summarize_session(session: Session, series: Series | None = None,
     hull_x, worst_x = _hull_block(s, "x")
     hull_eta, worst_eta = _hull_block(s, "eta")
     counts = {f: len(ev) for f, ev in s.events.items()}
+    safety_frac, safety_infeasible = _safety_block(s)
     p = len(meta.followers)
     total = sum(counts.values())
     graphs_used: list[str] = []
@@ -425,6 +503,10 @@ def summarize_session(session: Session, series: Series | None = None,
         "broadcast_fraction": total / (p * t_count) if p and t_count else None,
         "min_inter_event_s": {f: metrics.min_inter_event(ev) for f, ev in s.events.items()},
         "min_pairwise_distance": _min_pairwise(s),
+        "min_pairwise_distance_3d": _min_pairwise_3d(s),
+        "d_safe_m": _d_safe(meta.scenario),
+        "safety_active_fraction": safety_frac,
+        "safety_infeasible": safety_infeasible,
         "graphs_used": graphs_used,
         "topology_switches": len(s.topology),
         "deadline_misses": dict(s.deadline_misses),

@@ -182,6 +182,7 @@ def session_scenario(meta: SessionMeta, overrides: Sequence[str] = (),
     Raises :class:`ScenarioError` if the recorded scenario does not validate or an
     override changes what the recording is indexed by (agents, dt_s, the swarm)."""
     raw = _drop_nones(copy.deepcopy(meta.scenario))
+    raw.setdefault("safety", {"enabled": False})  # recorded before the filter: none ran
     parsed = [parse_override(o) for o in overrides]
     for k, _v in parsed:
         parts = k.split(".")
@@ -205,7 +206,16 @@ def _fork(core: FollowerCore) -> FollowerCore:
     for name, value in vars(core).items():
         if isinstance(value, dict):
             setattr(c, name, {k: copy.copy(v) for k, v in value.items()})
+    if core.guard is not None:  # its poses and the command it last held
+        c.guard = copy.copy(core.guard)
+        c.guard.poses = dict(core.guard.poses)
     return c
+
+
+def _pose_period(core: FollowerCore, k: int) -> int:
+    """The pose period whose poses period ``k`` uses."""
+    every = core.guard.setup.every if core.guard is not None else 1
+    return k - k % every
 
 
 def _maxdiff(a: Sequence[float], b: Sequence[float]) -> float:
@@ -289,6 +299,11 @@ class _Checker:
                 res.stopped = f"no telemetry for tick {k} and no plant model to fill it in"
                 return res
             self._check_beacon(k, core.trigger(k, x))
+            # the others' poses of this period's pose period (lockstep: exactly those; on
+            # the wall clock the newest recorded by then, an approximation)
+            for s_id, per in idx.poses.items():
+                if s_id != fid and (p := per.get(_pose_period(core, k))):
+                    core.hear_pose(p)
             try:
                 if self.plan is not None:
                     hyps = [self.plan.get(k, ((), (), ()))]

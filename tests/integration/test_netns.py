@@ -44,7 +44,9 @@ from tests.integration.netns import (
 
 pytestmark = pytest.mark.slow
 
-FIXED = ["topology.switching=fixed"]
+# the paper as printed: on the wall clock a pose a period old is unbounded for its plants,
+# which have no speed limit, and the filter brakes (docs/safety.md)
+FIXED = ["topology.switching=fixed", "safety.enabled=false"]
 CLIENT = ROOT / "deploy" / "zenoh" / "client.json5"
 ROUTER_CFG = ROOT / "deploy" / "zenoh" / "router.json5"
 V2 = sorted(a for a, h in PLACEMENT.items() if h == "v2")

@@ -51,7 +51,9 @@ def _report(tmp: Path, duration_s: float, *sets: str) -> Path:
 
 
 @pytest.mark.parametrize(("duration_s", "sets", "verdict"), [
-    (8.0, ("topology.switching=fixed",), "✔ Contained"),  # settled by 4.6 s
+    # settled by 4.6 s, as printed (with the safety filter F2 is 0.23 outside at 6 s: the
+    # last third of 8 s; the 15 s run is contained, test_safety_runs)
+    (8.0, ("topology.switching=fixed", "safety.enabled=false"), "✔ Contained"),
     (3.0, (), "✘ Not contained"),  # the paper's switching every second
 ])
 def test_report_loads_with_every_image_and_the_verdict_first(

@@ -29,7 +29,10 @@ def _sim(tmp: Path, name: str, *overrides: str) -> dict[str, Any]:
 
 
 def test_paper_reaches_containment_without_switching(tmp_path: Path) -> None:
-    s = _sim(tmp_path, "a", "topology.switching=fixed", "trigger.rule=periodic")
+    # the paper as printed: with the safety filter F1 and F4 are held d_safe apart where
+    # their targets W v are closer, so the error to W v is the filter's (test_safety_runs)
+    s = _sim(tmp_path, "a", "topology.switching=fixed", "trigger.rule=periodic",
+             "safety.enabled=false")
     assert s.keys() >= FIELDS
     for fid in ("F1", "F2", "F3", "F4"):
         assert s["hull_distance_eta"][fid]["final"] < 1e-3
@@ -43,7 +46,8 @@ def test_paper_reaches_containment_without_switching(tmp_path: Path) -> None:
 def test_containment_error_is_of_order_dt(tmp_path: Path) -> None:
     """u is held over each period, so the plant's error is O(dt): dividing dt by ten
     divides it by about ten (fixed weights; docs/paper.md §5 and §7)."""
-    common = ("topology.switching=fixed", "trigger.rule=periodic", "coupling.law=fixed")
+    common = ("topology.switching=fixed", "trigger.rule=periodic", "coupling.law=fixed",
+              "safety.enabled=false")  # the paper's controller alone
     coarse = _sim(tmp_path, "c", *common)["containment_error_final"]
     fine = _sim(tmp_path, "f", *common, "dt_s=0.001")["containment_error_final"]
     assert coarse < 3e-2

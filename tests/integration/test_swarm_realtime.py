@@ -16,8 +16,11 @@ pytestmark = pytest.mark.slow
 
 def test_realtime_swarm_reaches_containment(tmp_path: Path) -> None:
     out = tmp_path / "rt"
+    # the paper as printed: on the wall clock a neighbour's pose may be a period old, and
+    # the paper's plants have no speed limit to bound where it is by now (docs/safety.md)
     assert main(["swarm", str(PAPER), "--clock", "realtime", "--speed", "1", "--set",
-                 "topology.switching=fixed", "--out", str(out), "--quiet"]) == 0
+                 "topology.switching=fixed", "--set", "safety.enabled=false", "--out", str(out),
+                 "--quiet"]) == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["clock"] == "realtime"
     assert s["ticks"] >= 1400  # a few periods may be incomplete at the edges

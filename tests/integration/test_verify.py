@@ -77,8 +77,11 @@ def test_a_changed_record_is_named_and_fails(tmp_path: Path,
 
 def test_realtime_swarm_is_explained_by_its_arrivals(tmp_path: Path) -> None:
     out = tmp_path / "rt"
+    # the paper as printed: which poses a realtime period used is not recorded either,
+    # and its filter's discs are unbounded on the wall clock (docs/safety.md)
     assert corral_main(["swarm", str(PAPER), "--clock", "realtime", "--speed", "2", "--set",
-                        "duration_s=2", "--out", str(out), "--quiet"]) == 0
+                        "duration_s=2", "--set", "safety.enabled=false", "--out", str(out),
+                        "--quiet"]) == 0
     report = verify(out / "session.mcap")
     assert report.clock == "realtime"
     assert "not recorded as received" in report.inputs

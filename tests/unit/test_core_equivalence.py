@@ -16,7 +16,7 @@ from agent.engine import Engine
 from agent.plant import LinearBackend
 from agent.scenario import Scenario, load_scenario
 from agent.synthesis import Gains, synthesise
-from agent.wire import Beacon, Telemetry, encode
+from agent.wire import Beacon, Pose, SafetyAction, Telemetry, encode
 from sim_plant.linear import LinearPlant
 from tests.conftest import PAPER, PLANAR
 
@@ -30,7 +30,7 @@ def _engine_records(sc: Scenario, gains: dict[str, Gains]) -> Records:
     return recs
 
 
-def _add(recs: Records, sc: Scenario, rec: Beacon | Telemetry) -> None:
+def _add(recs: Records, sc: Scenario, rec: Beacon | Telemetry | Pose | SafetyAction) -> None:
     recs.append((f"corral/{sc.swarm}/{rec.kind}/{rec.agent_id}", json.loads(encode(rec))))
 
 
@@ -53,11 +53,18 @@ def _core_records(sc: Scenario, gains: dict[str, Gains]) -> Records:
             for c in cores:
                 if c.id != b.agent_id:
                     c.hear(b)
+        for c, pl in zip(cores, plants, strict=True):  # the safety filter's poses
+            if (pose := c.pose(k, pl.x)) is not None:
+                _add(recs, sc, pose)
+                for other in cores:
+                    other.hear_pose(pose)
         teles = []
         for c, pl in zip(cores, plants, strict=True):
             u, tele = c.update(k, pl.x)
             pl.step(u)
             teles.append(tele)
+            if c.safety is not None:
+                _add(recs, sc, c.safety)
         pending = [b for c, pl in zip(cores, plants, strict=True)
                    if k + 1 < sc.ticks and (b := c.trigger(k + 1, pl.x))]
         for c, tele in zip(cores, teles, strict=True):
@@ -96,6 +103,8 @@ def _batch_records(sc: Scenario, gains: dict[str, Gains],
             assert not failed
             pending.append(b.trigger(k + 1, x) if k + 1 < sc.ticks else [])
             teles += b.telemetry()
+            for rec in b.safety_records():
+                _add(recs, sc, rec)  # type: ignore[arg-type]
         for tele in teles:
             _add(recs, sc, tele)
         for ld in leaders:
@@ -106,7 +115,7 @@ def _batch_records(sc: Scenario, gains: dict[str, Gains],
 def _by_topic(recs: Records) -> dict[str, list[dict]]:  # type: ignore[type-arg]
     out: dict[str, list[dict]] = {}  # type: ignore[type-arg]
     for topic, obj in recs:
-        if "/beacon/" in topic or "/telemetry/" in topic:
+        if any(f"/{kind}/" in topic for kind in ("beacon", "telemetry", "pose", "safety")):
             out.setdefault(topic, []).append(obj)
     return out
 
@@ -140,6 +149,20 @@ def test_cores_reproduce_engine_paper(overrides: list[str]) -> None:
     _compare(_engine_records(sc, gains), _core_records(sc, gains))
 
 
+@pytest.mark.parametrize("overrides", [[], ["safety.rate_hz=50", "safety.speed_max_m_s=20"]],
+                         ids=["poses-every-period", "poses-every-2nd"])
+def test_cores_reproduce_engine_with_the_safety_filter_at_work(overrides: list[str]) -> None:
+    """The filter changes u in some periods (the paper without switching, 8 s), and the
+    cores, fed each other's poses, still equal the engine -- with stale poses too; one
+    host of every follower is the cores bit for bit."""
+    sc = load_scenario(PAPER, ["duration_s=8", "topology.switching=fixed", *overrides])
+    gains = synthesise(sc)
+    engine, cores = _engine_records(sc, gains), _core_records(sc, gains)
+    assert any("/safety/" in topic for topic, _ in engine)
+    _compare(engine, cores)
+    _compare(cores, _batch_records(sc, gains, [list(sc.follower_ids)]), atol=0.0)
+
+
 def test_cores_reproduce_engine_range_topology() -> None:
     sc = load_scenario(PLANAR, ["duration_s=6"])
     gains = synthesise(sc)
@@ -153,8 +176,11 @@ ONE, TWO, EACH = [["F1", "F2", "F3", "F4"]], [["F1", "F3"], ["F4", "F2"]], [["F1
 @pytest.mark.parametrize(("overrides", "groups"), [
     ([], ONE), ([], TWO), ([], EACH), (PAPER_CASES[1], TWO), (PAPER_CASES[2], ONE)])
 def test_batches_are_the_cores_bit_for_bit(overrides: list[str], groups: list[list[str]]) -> None:
-    """However the followers are shared out among hosts; and so they reproduce the engine."""
-    sc = load_scenario(PAPER, ["duration_s=2.5", *overrides])
+    """However the followers are shared out among hosts; and so they reproduce the engine.
+    (Split over several hosts, without the safety filter: the hosts do not exchange poses
+    yet, each filters among its own followers -- docs/safety.md.)"""
+    split = ["safety.enabled=false"] if len(groups) > 1 else []
+    sc = load_scenario(PAPER, ["duration_s=2.5", *overrides, *split])
     gains = synthesise(sc)
     cores = _core_records(sc, gains)
     _compare(cores, _batch_records(sc, gains, groups), atol=0.0)

@@ -218,6 +218,38 @@ def test_reach_shares_add_up_and_favour_who_can_move() -> None:
     assert h1 >= (1 - params.alpha_per_s * DT) * h0 - 1e-12
 
 
+@settings(max_examples=150, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(2, 6))
+def test_reach_and_drift_shares_keep_every_pair(seed: int, p: int) -> None:
+    """One-input plants given by their one-period maps (random reach and drift), fresh
+    poses, everyone filtering: wherever no follower braked, every pair in range gets its
+    whole discrete-time condition ``2eᵀ(Δp_i − Δp_j) ≥ −α dt h`` from the two shares
+    (reach-split, relative drift shared); a follower whose command met its rows is
+    untouched."""
+    rng = np.random.default_rng(seed)
+    params = SafetyParams(d_safe_m=0.3, radius_m=2.0, alpha_per_s=20.0, pose_timeout_s=1.0,
+                          dt_s=DT)
+    x = rng.uniform(-1, 1, (p, 2))
+    e_all = x[:, None] - x[None]
+    dist = np.linalg.norm(e_all, axis=2) + np.eye(p) * 9
+    assume((dist > 0.3).all())
+    gain = rng.normal(size=(p, 2, 1)) * DT
+    drift = rng.normal(size=(p, 2)) * DT
+    u = rng.normal(size=(p, 1)) * 3
+    out = filter_batch(params, x, u, drift=drift, gain=gain)
+    assert np.isfinite(out.u).all()
+    dp = drift + np.einsum("pdm,pm->pd", gain, out.u)
+    kappa = params.alpha_per_s * DT
+    for i in range(p):
+        for j in range(i + 1, p):
+            if dist[i, j] > params.radius_m or out.infeasible[i] or out.infeasible[j]:
+                continue
+            e = x[i] - x[j]
+            h = float(e @ e) - 0.09
+            assert 2 * e @ (dp[i] - dp[j]) >= -kappa * h - 1e-9 * (1 + abs(h))
+    assert all(np.array_equal(out.u[i], u[i]) for i in np.flatnonzero(~out.active))
+
+
 # ---------------------------------------------------------------------------- closed loops
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -25,13 +26,17 @@ RECORDED: dict[str, Any] = json.loads((ROOT / "tests" / "data" / "resolved-befor
 @pytest.mark.parametrize("path", sorted(RECORDED))
 def test_a_session_recorded_before_loads_to_the_same_scenario(path: str) -> None:
     old = RECORDED[path]
-    again = scenario_from_dict(old, "session (recorded scenario)")
+    # a [safety] table the file has gained since (quad-swarm's alpha) is the file's
+    since = tomllib.loads((ROOT / path).read_text()).get("safety", {})
+    again = scenario_from_dict({**old, "safety": since}, "session (recorded scenario)")
     now = load_scenario(ROOT / path, ["duration_s=0.2"])
     assert again.resolved == now.resolved
-    # the same content; each follower now also writes out its default origin_ned_m
+    # the same content; each follower now also writes out its default origin_ned_m, and
+    # the scenario its [safety] table, fitted to its scale
     expected = json.loads(json.dumps(old))
     for f in expected["followers"].values():
         f.setdefault("origin_ned_m", [0.0, 0.0])
+    expected.setdefault("safety", json.loads(json.dumps(now.resolved["safety"])))
     assert json.loads(json.dumps(dict(now.resolved), sort_keys=True)) == expected
 
 

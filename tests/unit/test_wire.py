@@ -32,8 +32,10 @@ from agent.wire import (
     Dims,
     LeaderState,
     LifecycleChange,
+    Pose,
     Presence,
     Record,
+    SafetyAction,
     Telemetry,
     TopologyEvent,
     VehicleEvent,
@@ -59,6 +61,10 @@ weights = st.dictionaries(ids, st.floats(min_value=0.0, allow_nan=False, allow_i
                           max_size=8)
 telemetries = st.builds(Telemetry, agent_id=ids, tick=u63, stamp_ns=u63, x=vectors, u=vectors,
                         eta=vectors, graph=graph_names, weights=weights, deadline_misses=u63)
+poses = st.builds(Pose, agent_id=ids, seq=u63, tick=u63, stamp_ns=u63, position=vectors,
+                  velocity=vectors, reach=vectors, drift=vectors)
+safety_actions = st.builds(SafetyAction, agent_id=ids, tick=u63, stamp_ns=u63,
+                           u_nominal=vectors, braked=st.booleans())
 topologies = st.builds(TopologyEvent, tick=u63, stamp_ns=u63, graph=graph_names)
 clock_ticks = st.builds(ClockTick, tick=u63, stamp_ns=u63, phase=st.sampled_from(CLOCK_PHASES),
                         seqs=st.dictionaries(ids, u63, max_size=8))
@@ -84,13 +90,13 @@ events = st.builds(VehicleEvent, agent_id=ids, stamp_ns=u63, event=st.sampled_fr
 commands = st.builds(Command, agent_id=ids, stamp_ns=u63, action=st.sampled_from(COMMAND_ACTIONS),
                      source=st.text(max_size=64))
 records = st.one_of(beacons, leaders, telemetries, topologies, clock_ticks, acks, presences,
-                    vehicles, lifecycles, events, commands)
+                    vehicles, lifecycles, events, commands, poses, safety_actions)
 
 
 def test_the_strategies_cover_every_record_type() -> None:
     assert set(Record.__args__) == {Beacon, LeaderState, Telemetry, TopologyEvent,  # type: ignore[attr-defined]
                                     ClockTick, Ack, Presence, VehicleState, LifecycleChange,
-                                    VehicleEvent, Command}
+                                    VehicleEvent, Command, Pose, SafetyAction}
 
 
 def bits(value: Any) -> Any:

@@ -1,0 +1,244 @@
+"""The safety filter as a follower runs it: the scenario's ``[safety]`` table made into
+:class:`~agent.safety.SafetyParams`, the follower's plant model as the filter's
+one-period map, the others' ``pose/<id>`` records as its neighbours (docs/safety.md).
+
+:func:`guard_setup` reads the scenario once; :class:`Guard` is one follower's (a core's),
+:func:`swarm_poses` and :func:`filter_swarm` the engine's whole-swarm call. Both give each
+follower the same rows in the same order -- the others in the scenario's order, each with
+the pose of the newest pose period, aged by whole periods -- so a lockstep swarm equals
+``corral sim``. Pose periods are every ``round(1 / (rate_hz dt_s))`` periods from 0.
+
+The model: first order (``u`` drives the velocity, or any plant given by its matrices,
+whose position one period on is ``C A_d x + C B_d u``: drift ``C A_d x − p``, gain
+``C B_d``), or second order when the scenario's ``[vehicle]`` says ``u`` is an
+acceleration; a vehicle's input limits and geofence are rows of the same QP. A pose's
+velocity is the model's, ``C (A x + B u)`` with the command last held.
+
+Not thread-safe: one loop owns a :class:`Guard` (its core's).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agent.safety import Fence, Neighbours, SafetyParams, filter_batch, filter_command, gram_of
+from agent.scenario import FollowerSpec, Scenario
+from agent.topology import stamp_ns
+from agent.wire import Pose, SafetyAction
+from sim_plant.linear import zoh_discretise
+
+__all__ = ["Guard", "GuardSetup", "filter_swarm", "guard_setup", "swarm_poses"]
+
+Arr = NDArray[np.float64]
+
+#: the NED names of the position axes, per index of the vehicle's state map
+_AXES = ("north", "east", "down")
+
+
+@dataclass(frozen=True)
+class GuardSetup:
+    """What every follower's filter shares: ``params``, ``every`` (periods between poses),
+    the others' ``speed_max_m_s`` and ``accel_max_m_s2``, and for second order the indices
+    of ``x`` that are the position's velocity (``vel_idx``); ``command_gain`` (d, m) or
+    None: a vehicle's velocity setpoints, tracked perfectly (``dt`` where input j is the
+    velocity of position axis a), instead of the plant matrices' map."""
+
+    params: SafetyParams
+    every: int
+    speed_max_m_s: float
+    accel_max_m_s2: float
+    vel_idx: tuple[int, ...] | None
+    command_gain: Arr | None = None
+
+
+def guard_setup(sc: Scenario) -> GuardSetup | None:
+    """The filter's parameters for ``sc`` (None: ``safety.enabled`` is false)."""
+    s = sc.safety
+    if not s.enabled:
+        return None
+    every = max(1, round(1.0 / (s.rate_hz * sc.dt_s)))
+    v = sc.vehicle
+    order, lo, hi, vmax, fence, vel_idx = 1, None, None, None, None, None
+    accel, command_gain = math.inf, None
+    if v is not None:
+        axes = [v.state[i] for i in sc.position]
+        acc = v.input_kind == "acceleration"
+        limits = v.max_acceleration_m_s2 if acc else v.max_velocity_m_s
+        lim = [limits[_AXES.index(c[2:])] for c in v.input]
+        lo, hi = tuple(-x for x in lim), tuple(lim)
+        accel = min(v.max_acceleration_m_s2[_AXES.index(a)] for a in axes if a in _AXES)
+        if acc and all(f"v_{a}" in v.state for a in axes):
+            order, vel_idx = 2, tuple(v.state.index(f"v_{a}") for a in axes)
+            vmax = tuple(v.max_velocity_m_s[_AXES.index(a)] for a in axes)
+        elif not acc:
+            # a velocity setpoint: the autopilot's loop, not the model's lag, moves it;
+            # braking is then the zero setpoint
+            command_gain = np.array([[sc.dt_s if c == f"v_{a}" else 0.0 for c in v.input]
+                                     for a in axes])
+        g = v.geofence
+        if g.shape == "box":
+            bounds = {"north": g.north_m, "east": g.east_m}
+            lo_m = tuple(bounds.get(a, (-math.inf, math.inf))[0] for a in axes)
+            hi_m = tuple(bounds.get(a, (-math.inf, math.inf))[1] for a in axes)
+            fence = Fence(lo_m, hi_m, margin_m=g.margin_m)
+        elif g.shape == "cylinder" and axes[:2] == ["north", "east"]:
+            fence = Fence((-math.inf,) * len(axes), (math.inf,) * len(axes),
+                          center_m=g.center_m, radius_m=g.radius_m, margin_m=g.margin_m)
+    params = SafetyParams(s.d_safe_m, s.radius_m, s.alpha, s.pose_timeout_s, sc.dt_s,
+                          order=order, u_lo=lo, u_hi=hi, v_max_m_s=vmax, fence=fence)
+    return GuardSetup(params, every, s.speed_max_m_s, accel, vel_idx, command_gain)
+
+
+def _maps(sc: Scenario, f: FollowerSpec) -> tuple[Arr, Arr, Arr, Arr]:
+    """``A_d``, ``B_d`` (zero-order hold, as the engine's plants) and ``C A``, ``C B``."""
+    Ad, Bd = zoh_discretise(f.A, f.B, sc.dt_s)
+    pos = list(sc.position)
+    return Ad, Bd, np.asarray(f.A)[pos], np.asarray(f.B)[pos]
+
+
+class Guard:
+    """Follower ``fid``'s filter: the poses it heard, its own pose, its filtered command."""
+
+    def __init__(self, sc: Scenario, setup: GuardSetup, fid: str, epoch_ns: int = 0) -> None:
+        self.sc, self.setup, self.id, self.epoch_ns = sc, setup, fid, epoch_ns
+        spec = next(f for f in sc.followers if f.id == fid)
+        self.Ad, self.Bd, self.CA, self.CB = _maps(sc, spec)
+        self.pos = np.array(sc.position, dtype=np.int64)
+        self.gain = self.Bd[self.pos]  # (d, m); a vehicle's: see :meth:`fly_vehicle`
+        self.reach = tuple(gram_of(self.gain[None])[0].ravel().tolist())
+        self.others = [f for f in sc.follower_ids if f != fid]  # the scenario's order
+        self.poses: dict[str, Pose] = {}
+        self.seq = 0
+        self.u_held: Arr = np.zeros(spec.B.shape[1])
+        #: a vehicle on the wall clock: poses are stamped when measured, and aged by the
+        #: wall clock at this speed (a late follower's pose of an old period may be fresh);
+        #: None: by whole periods (engine, lockstep, model plants)
+        self.wall_speed: float | None = None
+        self.setpoints = False  # a vehicle's velocity setpoints (fly_vehicle)
+
+    def fly_vehicle(self, speed: float) -> None:
+        """This follower's plant is a vehicle on the wall clock (at ``speed``): its poses
+        are stamped when measured and aged by the wall clock, and it is filtered as the
+        scenario's ``[vehicle]`` commands it (:meth:`use_setpoints`, as every follower on
+        the wall clock). In ``corral sim`` and lockstep a follower keeps its plant's exact
+        one-period map."""
+        self.wall_speed = speed
+        self.use_setpoints()
+
+    def use_setpoints(self) -> None:
+        """If ``u`` is velocity setpoints (the ``[vehicle]`` table), filter it as such:
+        the autopilot's loop, not the model's lag, moves the vehicle, and its brake is
+        the zero setpoint."""
+        if self.setup.command_gain is not None:
+            self.setpoints = True
+            self.gain = self.setup.command_gain
+            self.reach = tuple(gram_of(self.gain[None])[0].ravel().tolist())
+
+    def pose(self, k: int, x: Arr) -> Pose | None:
+        """Period ``k``'s pose record (at ``t_k``, before the period's command; on the wall
+        clock, stamped now), if ``k`` is a pose period."""
+        if k % self.setup.every:
+            return None
+        self.seq += 1
+        x = np.asarray(x, dtype=np.float64)
+        stamp = (self.epoch_ns + stamp_ns(k, self.sc.dt_s) if self.wall_speed is None
+                 else time.time_ns())
+        vel = (np.einsum("pdn,pn->pd", self.CA[None], x[None])  # the engine's, batch of one
+               + np.einsum("pdm,pm->pd", self.CB[None], self.u_held[None]))[0]
+        return Pose(self.id, self.seq, k, stamp, tuple(x[self.pos].tolist()),
+                    tuple(vel.tolist()), self.reach, tuple(self._drift(x).tolist()))
+
+    def _drift(self, x: Arr) -> Arr:
+        """``C A_d x − p``: the engine's einsum, batch of one (the same bits)."""
+        out: Arr = np.einsum("pij,pj->pi", self.Ad[None], x[None])[0, self.pos] - x[self.pos]
+        return out
+
+    def hear(self, p: Pose) -> None:
+        """A neighbour's pose (the newest by tick is kept)."""
+        old = self.poses.get(p.agent_id)
+        if p.agent_id != self.id and (old is None or p.tick >= old.tick):
+            self.poses[p.agent_id] = p
+
+    def forget(self, agent_id: str) -> None:
+        """A neighbour that left (landed, shut down) is no obstacle."""
+        self.poses.pop(agent_id, None)
+
+    def neighbours(self, k: int) -> Neighbours:
+        """The others' poses held at period ``k``, aged by whole periods."""
+        d = len(self.pos)
+        known = [self.poses[o] for o in self.others if o in self.poses]
+        if not known:
+            return Neighbours.none(d)
+        st, n = self.setup, len(known)
+        if self.wall_speed is None:
+            age = np.array([max(0, k - p.tick) * self.sc.dt_s for p in known])
+        else:
+            now = time.time_ns()
+            age = np.array([max(0, now - p.stamp_ns) * self.wall_speed / 1e9 for p in known])
+        # a reach not said: taken to be this follower's own (an even split)
+        gram = np.array([p.reach if len(p.reach) == d * d else self.reach
+                         for p in known]).reshape(n, d, d)
+        drift = (np.array([p.drift for p in known]).reshape(n, d)
+                 if all(len(p.drift) == d for p in known) else None)
+        return Neighbours(np.array([p.position for p in known]),
+                          np.array([p.velocity for p in known]), age,
+                          np.full(n, st.speed_max_m_s), np.full(n, st.accel_max_m_s2),
+                          np.ones(n, dtype=bool), gram, drift)
+
+    def filter(self, k: int, x: Arr, u: Arr) -> tuple[Arr, SafetyAction | None]:
+        """Period ``k``'s command ``u`` (m,) filtered, and the record of what the filter
+        did (None: it let ``u`` through)."""
+        x = np.asarray(x, dtype=np.float64)
+        p = x[self.pos]
+        st = self.setup
+        if st.params.order == 2:
+            assert st.vel_idx is not None
+            out = filter_command(st.params, p, u, self.neighbours(k), velocity=x[list(st.vel_idx)])
+        elif self.setpoints:
+            out = filter_command(st.params, p, u, self.neighbours(k), gain=_or_none(self.gain))
+        else:
+            out = filter_command(st.params, p, u, self.neighbours(k), drift=self._drift(x),
+                                 gain=self.gain)
+        self.u_held = out.u
+        if not out.active:
+            return out.u, None
+        return out.u, SafetyAction(self.id, k, self.epoch_ns + stamp_ns(k, self.sc.dt_s),
+                                   tuple(np.asarray(u, dtype=np.float64).tolist()),
+                                   out.infeasible)
+
+
+def _or_none(gain: Arr) -> Arr | None:
+    """None for ``dt I`` (the filter's velocity-command default, whose brake is zero)."""
+    d, m = gain.shape
+    return None if d == m and np.array_equal(gain, gain[0, 0] * np.eye(d)) else gain
+
+
+def swarm_poses(setup: GuardSetup, k: int, tick: NDArray[np.int64], position: Arr,
+                velocity: Arr, gram: Arr, drift: Arr, dt_s: float) -> Neighbours:
+    """Every follower's last pose as the others hold it at period ``k``: ``tick`` (P,) of
+    each one's newest pose, its ``position``, ``velocity`` and ``drift`` (P, d), ``gram``
+    (P, d, d)."""
+    P = tick.shape[0]
+    age = np.maximum(0, k - tick) * dt_s
+    return Neighbours(position, velocity, age, np.full(P, setup.speed_max_m_s),
+                      np.full(P, setup.accel_max_m_s2), np.ones(P, dtype=bool), gram, drift)
+
+
+def filter_swarm(setup: GuardSetup, x: Arr, u: Arr, Ad: Arr, Bd: Arr, pos: NDArray[np.int64],
+                 poses: Neighbours) -> tuple[Arr, NDArray[np.bool_], NDArray[np.bool_]]:
+    """The engine's call: every follower's ``u`` (P, m) filtered against the others'
+    ``poses``, with its plant's one-period map (``Ad`` (P, n, n), ``Bd`` (P, n, m)).
+    Returns ``u``, ``active`` and ``infeasible`` (P,)."""
+    p = x[:, pos]
+    if setup.params.order == 2:
+        assert setup.vel_idx is not None
+        res = filter_batch(setup.params, p, u, velocity=x[:, list(setup.vel_idx)], poses=poses)
+    else:
+        drift = np.einsum("pij,pj->pi", Ad, x)[:, pos] - p
+        res = filter_batch(setup.params, p, u, drift=drift, gain=Bd[:, pos, :], poses=poses)
+    return res.u, res.active, res.infeasible

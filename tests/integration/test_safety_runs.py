@@ -1,0 +1,88 @@
+"""The safety filter in runs (docs/safety.md): the paper's scenario kept apart and
+contained through ``corral sim``, two followers swapping places head on. (The quad
+swarm at one altitude through the MAVLink bridge does not hold 2 m reliably on this
+machine -- docs/safety.md -- and is not a test here.)"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from corral.cli import main
+from tests.conftest import PAPER
+
+D_SAFE = 0.3  # = the paper's beta_hat
+
+
+def _sim(tmp_path: Path, name: str, scenario: Path | str, *overrides: str) -> dict[str, Any]:
+    out = tmp_path / name
+    argv = ["sim", str(scenario), "--out", str(out), "--quiet"]
+    for o in overrides:
+        argv += ["--set", o]
+    assert main(argv) == 0
+    s: dict[str, Any] = json.loads((out / "summary.json").read_text())
+    return s
+
+
+def test_paper_without_switching_is_separated_and_contained(tmp_path: Path) -> None:
+    s = _sim(tmp_path, "fixed", PAPER, "topology.switching=fixed")
+    assert s["d_safe_m"] == D_SAFE
+    assert s["min_pairwise_distance"] >= D_SAFE - 1e-3
+    assert {f: v["final"] for f, v in s["hull_distance_x"].items()} == dict.fromkeys(
+        ("F1", "F2", "F3", "F4"), 0.0)
+    assert s["verdict"]["contained"]
+    assert s["safety_infeasible"] == 0
+    assert all(0 < v < 1 for v in s["safety_active_fraction"].values())
+
+
+def test_paper_with_switching_is_separated(tmp_path: Path) -> None:
+    s = _sim(tmp_path, "switching", PAPER)
+    assert s["min_pairwise_distance"] >= D_SAFE - 1e-3
+
+
+def test_paper_as_printed_collides(tmp_path: Path) -> None:
+    """The filter off: the paper's own coupling lets two followers pass within 0.02."""
+    s = _sim(tmp_path, "printed", PAPER, "safety.enabled=false")
+    assert s["min_pairwise_distance"] < 0.02
+    assert s["d_safe_m"] is None and s["safety_active_fraction"] is None
+
+
+SWAP = '''
+name = "swap"
+dt_s = 0.01
+duration_s = 12.0
+position = [0, 1]
+[exosystem]
+S = [[0, 0], [0, 0]]
+[leaders.LA]
+v0 = [3.0, 0.0]
+[leaders.LB]
+v0 = [-3.0, 0.0]
+[followers.F1]
+A = [[0, 0], [0, 0]]
+B = [[1, 0], [0, 1]]
+K1 = [[-1, 0], [0, -1]]
+x0 = [-3.0, 0.0]
+[followers.F2]
+A = [[0, 0], [0, 0]]
+B = [[1, 0], [0, 1]]
+K1 = [[-1, 0], [0, -1]]
+x0 = [3.0, 0.01]
+[topology.graphs]
+G = ["LA->F1", "LB->F2"]
+[safety]
+d_safe_m = 0.5
+'''
+
+
+def test_head_on_swap_passes_at_d_safe(tmp_path: Path) -> None:
+    """Two single integrators whose targets are each other's starts (1 cm off the axis:
+    exactly symmetric, they would stop facing each other) pass at >= d_safe and arrive."""
+    path = tmp_path / "swap.toml"
+    path.write_text(SWAP)
+    s = _sim(tmp_path, "swap", path)
+    assert s["min_pairwise_distance"] >= 0.5 - 1e-3
+    assert max(v["final"] for v in s["hull_distance_x"].values()) < 0.05
+    off = _sim(tmp_path, "swap-off", path, "safety.enabled=false")
+    assert off["min_pairwise_distance"] < 0.05

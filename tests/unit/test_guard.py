@@ -1,0 +1,133 @@
+"""The safety filter as a follower runs it (agent/guard.py): the [safety] table, poses,
+stale and silent neighbours, the timeout policy, braking in a run."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agent.engine import Engine
+from agent.guard import Guard, guard_setup
+from agent.scenario import load_scenario, scenario_from_dict
+from agent.synthesis import synthesise
+from agent.wire import Pose, SafetyAction, Telemetry, decode, encode
+from tests.conftest import PAPER, ROOT
+
+QUAD = ROOT / "scenarios" / "quad-swarm.toml"
+
+
+def test_defaults_fit_the_scale() -> None:
+    paper, quad = load_scenario(PAPER).safety, load_scenario(QUAD).safety
+    assert (paper.enabled, paper.d_safe_m, paper.alpha, paper.rate_hz) == (True, 0.3, 20.0, 100.0)
+    assert (quad.d_safe_m, quad.radius_m, quad.alpha, quad.rate_hz) == (2.0, 10.0, 1.5, 10.0)
+    assert quad.speed_max_m_s == pytest.approx(3 * 2 ** 0.5)
+    assert guard_setup(load_scenario(PAPER, ["safety.enabled=false"])) is None
+
+
+@pytest.mark.parametrize(("key", "value", "says"), [
+    ("alpha", 500, "safety.alpha: expected at most 1 / dt_s (100), found 500"),
+    ("radius_m", 0.2, "safety.radius_m: expected more than d_safe_m (0.3), found 0.2"),
+    ("rate_hz", 1000, "safety.rate_hz: expected at most one pose a period (100), found 1000"),
+])
+def test_bad_safety_tables_are_refused(key: str, value: float, says: str) -> None:
+    with pytest.raises(ValueError, match=says.replace("(", r"\(").replace(")", r"\)")):
+        load_scenario(PAPER, [f"safety.{key}={value}"])
+
+
+def test_unknown_safety_key_is_an_error() -> None:
+    with pytest.raises(ValueError, match=r"safety\.d_safe"):
+        load_scenario(PAPER, ["safety.d_safe=1"])
+
+
+def test_poses_come_at_the_rate_and_round_trip() -> None:
+    sc = load_scenario(PAPER, ["safety.rate_hz=25"])
+    g = Guard(sc, guard_setup(sc), "F1")  # type: ignore[arg-type]
+    x = np.array([1.0, 2.0])
+    ticks = [k for k in range(12) if g.pose(k, x) is not None]
+    assert ticks == [0, 4, 8]
+    p = g.pose(12, x)
+    assert p is not None and p.seq == 4 and p.position == (1.0, 2.0)
+    assert decode("pose", encode(p)) == p
+    assert len(p.reach) == 4 and len(p.drift) == 2
+
+
+def _quad_guard(overrides: list[str] = ()) -> Guard:  # type: ignore[assignment]
+    sc = load_scenario(QUAD, list(overrides))
+    setup = guard_setup(sc)
+    assert setup is not None
+    g = Guard(sc, setup, "F1")
+    g.use_setpoints()  # as a vehicle follower's (agent.realtime)
+    return g
+
+
+def _pose(g: Guard, who: str, tick: int, pos: tuple[float, float]) -> Pose:
+    return Pose(who, tick + 1, tick, 0, pos, (0.0, 0.0), g.reach)  # a vehicle like g's
+
+
+def test_a_silent_neighbour_is_an_inflated_disc_then_the_worst_case_then_a_brake() -> None:
+    """F2's poses stop at period 0, 4 m east of F1, whose controller asks 1 m/s east.
+    While the pose is young F1 may go on; as F2's disc grows (½ a τ² while the pose is
+    younger than pose_timeout_s) F1 is held back, then backs off; past the timeout F2 is
+    the worst case (its speed limit × age: 4.7 m at 1.1 s, over F1) and F1 brakes (a
+    velocity setpoint: zero), says so, and sends no NaN."""
+    g = _quad_guard(["safety.alpha=2"])
+    g.hear(_pose(g, "F2", 0, (0.0, 4.0)))
+    x = np.array([0.0, 0.0, 0.0, 1.0])  # north, east, v_north, v_east
+    u = np.array([0.0, 1.0])
+    words, east = [], []
+    for k in (1, 3, 5, 7, 9, 11, 20):
+        out, act = g.filter(k, x, u)
+        assert np.isfinite(out).all()
+        words.append("clear" if act is None else "braked" if act.braked else "active")
+        east.append(float(out[1]))
+        assert act is None or (act.tick, act.u_nominal) == (k, (0.0, 1.0))
+    assert words == ["clear", "clear", "active", "active", "active", "braked", "braked"]
+    assert 1.0 > east[2] > east[3] > 0 > east[4]  # held back harder, then backing off
+    assert east[5:] == [0.0, 0.0]
+    # the command kept while held back leaves F1 d_safe clear of every point of the disc
+    # one period on
+    out, _ = g.filter(7, x, u)
+    r = 0.5 * g.setup.accel_max_m_s2 * (0.7 + 0.1) ** 2
+    p1 = x[:2] + 0.1 * out
+    assert np.linalg.norm(p1 - np.array([0.0, 4.0])) - r >= g.setup.params.d_safe_m
+
+
+def test_a_neighbour_that_left_is_no_obstacle() -> None:
+    g = _quad_guard()
+    g.hear(_pose(g, "F2", 0, (0.0, 2.5)))
+    x, u = np.array([0.0, 0.0, 0.0, 1.0]), np.array([0.0, 1.0])
+    assert g.filter(1, x, u)[1] is not None
+    g.forget("F2")
+    assert g.filter(2, x, u)[1] is None
+
+
+def test_boxed_in_by_drift_brakes_and_the_run_records_it() -> None:
+    """Two followers whose plants drift into each other along an axis neither input
+    moves: no command is safe; the run brakes (the least-violating command), the
+    telemetry says infeasible, the summary counts it, and no NaN reaches a plant."""
+    raw = {
+        "name": "boxed", "dt_s": 0.01, "duration_s": 2.0, "position": [0, 1],
+        "exosystem": {"S": [[-1, 0], [0, 0]]},  # the leaders drift the same way
+        "leaders": {"L1": {"v0": [-1.0, 0.0]}, "L2": {"v0": [1.0, 0.0]}},
+        "followers": {
+            "F1": {"A": [[-1, 0], [0, 0]], "B": [[0], [1]], "K1": [[0, -1]], "x0": [-0.4, 0]},
+            "F2": {"A": [[-1, 0], [0, 0]], "B": [[0], [1]], "K1": [[0, -1]], "x0": [0.4, 0]},
+        },
+        "topology": {"graphs": {"G": ["L1->F1", "L2->F2"]}},
+    }
+    sc = scenario_from_dict(raw)
+    braked: list[bool] = []
+    us: list[float] = []
+
+    def sink(topic: str, kind: str, ts: int, payload: bytes) -> None:
+        rec = decode(kind, payload)
+        if isinstance(rec, Telemetry):
+            us.extend(rec.u)
+        elif isinstance(rec, SafetyAction):
+            braked.append(rec.braked)
+
+    eng = Engine(sc, synthesise(sc))
+    eng.run(sink=sink)
+    assert any(braked)
+    assert int(eng.safety_infeasible.sum()) == sum(braked)
+    assert np.isfinite(us).all()
