@@ -50,6 +50,8 @@ def _assert_same(a: dict[str, list[dict]], b: dict[str, list[dict]]) -> None:  #
 
 
 def _sim_and_swarm(tmp_path: Path, scenario: Path, sets: list[str], hosts: str) -> None:
+    if hosts not in ("auto", "1"):  # followers on several hosts: they do not exchange poses
+        sets = [*sets, "--set", "safety.enabled=false"]  # yet (docs/safety.md)
     assert main(["sim", str(scenario), *sets, "--out", str(tmp_path / "sim"), "--quiet"]) == 0
     assert main(["swarm", str(scenario), *sets, "--hosts", hosts,
                  "--out", str(tmp_path / "swarm"), "--quiet"]) == 0
