@@ -297,7 +297,8 @@ def acl_router_config(swarm: str, agents: Sequence[str], tls_dir: Path = _DEFAUL
     policies: list[dict[str, Any]] = [{"rules": ["read", "deliver"],
                                        "subjects": ["any-certificate"]}]
     for i in ids:
-        own = [key(swarm, kind, i) for kind in ("beacon", "leader", "telemetry", "ack")]
+        own = [key(swarm, kind, i) for kind in ("beacon", "leader", "telemetry", "ack", "pose",
+                                                "safety")]
         if i == "clock":
             own.append(key(swarm, "clock"))
         if i == "operator":

@@ -83,7 +83,8 @@ def test_router_acl_example_is_what_corral_certs_writes_for_the_paper() -> None:
     assert isinstance(acl, dict) and acl["enabled"] and acl["default_permission"] == "deny"
     rules = {r["id"]: r for r in acl["rules"]}
     assert rules["publish-F2"]["key_exprs"] == ["corral/paper/beacon/F2", "corral/paper/leader/F2",
-                                                "corral/paper/telemetry/F2", "corral/paper/ack/F2"]
+                                                "corral/paper/telemetry/F2", "corral/paper/ack/F2",
+                                                "corral/paper/pose/F2", "corral/paper/safety/F2"]
     assert "corral/paper/cmd/*" in rules["publish-operator"]["key_exprs"]
     assert "corral/paper/clock" in rules["publish-clock"]["key_exprs"]
     assert not any("cmd" in k for i, r in rules.items() if i != "publish-operator"
