@@ -322,8 +322,7 @@ class FollowerBatch:
             self._pvel = (np.einsum("pdn,pn->pd", self._CA, x)
                           + np.einsum("pdm,pm->pd", self._CB, self._u_held))
             self._pdrift = np.einsum("pij,pj->pi", self._Ad, x)[:, self.pos] - self._ppos
-            seq = k // g.every + 1
-            self._records += [Pose(f, seq, k, ts, tuple(self._ppos[i].tolist()),
+            self._records += [Pose(f, k, ts, tuple(self._ppos[i].tolist()),
                                    tuple(self._pvel[i].tolist()),
                                    tuple(self._gram[i].ravel().tolist()),
                                    tuple(self._pdrift[i].tolist()))

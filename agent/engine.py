@@ -256,9 +256,8 @@ class Engine:
     def _poses(self, sink: Sink, k: int, ts: int, pos: Arr, vel: Arr, gram: Arr,
                drift: Arr) -> None:
         swarm, fids = self.sc.swarm, self.sc.follower_ids
-        seq = k // self.guard.every + 1 if self.guard is not None else 0
         for i in range(self.p):
-            rec = Pose(fids[i], seq, k, ts, tuple(pos[i].tolist()), tuple(vel[i].tolist()),
+            rec = Pose(fids[i], k, ts, tuple(pos[i].tolist()), tuple(vel[i].tolist()),
                        tuple(gram[i].ravel().tolist()), tuple(drift[i].tolist()))
             sink(key(swarm, "pose", fids[i]), "pose", ts, encode(rec))
 

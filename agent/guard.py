@@ -113,7 +113,6 @@ class Guard:
         self.reach = tuple(gram_of(self.gain[None])[0].ravel().tolist())
         self.others = [f for f in sc.follower_ids if f != fid]  # the scenario's order
         self.poses: dict[str, Pose] = {}
-        self.seq = 0
         self.u_held: Arr = np.zeros(spec.B.shape[1])
         #: a vehicle on the wall clock: poses are stamped when measured, and aged by the
         #: wall clock at this speed (a late follower's pose of an old period may be fresh);
@@ -144,13 +143,12 @@ class Guard:
         clock, stamped now), if ``k`` is a pose period."""
         if k % self.setup.every:
             return None
-        self.seq += 1
         x = np.asarray(x, dtype=np.float64)
         stamp = (self.epoch_ns + stamp_ns(k, self.sc.dt_s) if self.wall_speed is None
                  else time.time_ns())
         vel = (np.einsum("pdn,pn->pd", self.CA[None], x[None])  # the engine's, batch of one
                + np.einsum("pdm,pm->pd", self.CB[None], self.u_held[None]))[0]
-        return Pose(self.id, self.seq, k, stamp, tuple(x[self.pos].tolist()),
+        return Pose(self.id, k, stamp, tuple(x[self.pos].tolist()),
                     tuple(vel.tolist()), self.reach, tuple(self._drift(x).tolist()))
 
     def _drift(self, x: Arr) -> Arr:

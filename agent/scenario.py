@@ -41,11 +41,8 @@ from agent.errors import ScenarioError
 from agent.overrides import apply_overrides, parse_override, read_scenario_file
 from agent.vehicle import GeofenceSpec, VehicleSpec
 
-__all__ = [
-    "CouplingSpec", "Edge", "FollowerSpec", "LeaderSpec", "SafetySpec", "Scenario", "TopologySpec",
-    "TriggerSpec",
-    "load_scenario",
-]
+__all__ = ["CouplingSpec", "Edge", "FollowerSpec", "LeaderSpec", "SafetySpec", "Scenario",
+           "TopologySpec", "TriggerSpec", "load_scenario"]
 
 Matrix = NDArray[np.float64]  # read-only, from a list of numbers (a vector) or of rows
 _EDGE_RE: Final = re.compile(r"^\s*([A-Za-z][\w\-]*)\s*->\s*([A-Za-z][\w\-]*)\s*$")
@@ -235,9 +232,8 @@ def _prepare(raw: Any, src: str) -> dict[str, Any]:
         topo["graphs"] = _graphs(topo["graphs"], {e["id"] for t in _KEYED for e in doc[t]}, src)
         topo.setdefault("graph", next(iter(topo["graphs"])))
         topo.setdefault("sequence", list(topo["graphs"]))
-    trig = doc.get("trigger")
-    if isinstance(trig, dict) and trig.get("max_silence_s") in (0, "none", False):
-        trig["max_silence_s"] = None  # no heartbeat
+    if isinstance(tr := doc.get("trigger"), dict) and tr.get("max_silence_s") in (0, "none", False):
+        tr["max_silence_s"] = None  # no heartbeat
     fit_safety(doc)
     return doc
 
@@ -316,29 +312,17 @@ def _check(f: _File, doc: dict[str, Any], src: str) -> None:
          f"expected beta_hat <= zeta - gamma2 ({c.zeta - c.gamma2:g}), found {c.beta_hat:g}")
     need(silence is None or silence >= f.dt_s, "trigger.max_silence_s",
          f"expected at least dt_s ({f.dt_s:g}), found {silence}")
-    for key, names in (("graph", [topo.graph]), ("sequence", topo.sequence)):
-        for g in names:
-            need(g in topo.graphs, f"topology.{key}",
-                 f"unknown graph {g!r} (declared: {', '.join(topo.graphs)})")
+    for key, g in [("graph", topo.graph), *(("sequence", g) for g in topo.sequence)]:
+        need(g in topo.graphs, f"topology.{key}",
+             f"unknown graph {g!r} (declared: {', '.join(topo.graphs)})")
     need(topo.switching != "schedule" or topo.dwell_s >= f.dt_s, "topology.dwell_s",
          f"expected a dwell time of at least dt_s ({f.dt_s:g} s), found {topo.dwell_s:g}")
     need(topo.switching != "range" or math.isfinite(topo.radius), "topology.radius",
          "expected a radius (m) with switching = \"range\"")
-    for problem in f.safety.problems(f.dt_s):
+    v, alts = f.vehicle, {x.id: x.altitude_m for x in f.followers}
+    for problem in (*f.safety.problems(f.dt_s), *(() if v is None else v.problems(
+            n, f.followers[0].B.shape[1], doc["vehicle"].get("geofence", {}), silence, alts))):
         raise ScenarioError(f"{src}: {problem}")
-    if (v := f.vehicle) is None:
-        return
-    for problem in v.problems(n, f.followers[0].B.shape[1], doc["vehicle"].get("geofence", {})):
-        raise ScenarioError(f"{src}: {problem}")
-    need(silence is None or v.bus_timeout_s > silence, "vehicle.bus_timeout_s",
-         f"expected more than trigger.max_silence_s ({silence} s: a quiet neighbour is not "
-         f"a lost bus), found {v.bus_timeout_s:g}")
-    fence = v.geofence
-    lo, hi = fence.altitude_m
-    for x in f.followers:
-        need(fence.shape == "none" or x.altitude_m is None or lo <= x.altitude_m <= hi,
-             f"followers.{x.id}.altitude_m",
-             f"expected within vehicle.geofence.altitude_m {[lo, hi]}, found {x.altitude_m}")
 
 
 def _plain(v: Any) -> Any:

@@ -140,10 +140,13 @@ class VehicleSpec(Table, frozen=True):
         """``"velocity"`` or ``"acceleration"``."""
         return "acceleration" if self.input[0].startswith("a_") else "velocity"
 
-    def problems(self, n: int, m: int, fence_keys: Mapping[str, Any]) -> Iterator[str]:
-        """What the types cannot say, each as ``vehicle.KEY: …`` (or ``unknown key …``):
-        ``n`` state and ``m`` input components, the origin with the frame, the fence's keys
-        with its shape (``fence_keys``: the ``[vehicle.geofence]`` table as given)."""
+    def problems(self, n: int, m: int, fence_keys: Mapping[str, Any], silence_s: float | None,
+                 altitudes: Mapping[str, float | None]) -> Iterator[str]:
+        """What the types cannot say, each as ``vehicle.KEY: …`` (or ``unknown key …``,
+        ``followers.ID.altitude_m: …``): ``n`` state and ``m`` input components, the origin
+        with the frame, the fence's keys with its shape (``fence_keys``: the
+        ``[vehicle.geofence]`` table as given), the bus timeout past the trigger's
+        ``max_silence_s`` (``silence_s``), each follower's ``altitude_m`` inside the fence."""
         for key, names, size in (("state", self.state, n), ("input", self.input, m)):
             if len(names) != size:
                 yield (f"vehicle.{key}: expected {size} components (one per {key} entry), "
@@ -168,3 +171,11 @@ class VehicleSpec(Table, frozen=True):
                 yield f"{where}: required with shape {fence.shape!r}"
             if key in said(GeofenceSpec, "interval") and not (lo := value[0]) < (hi := value[1]):
                 yield f"{where}: expected [low, high] with low < high, found [{lo:g}, {hi:g}]"
+        if silence_s is not None and self.bus_timeout_s <= silence_s:
+            yield (f"vehicle.bus_timeout_s: expected more than trigger.max_silence_s ({silence_s} "
+                   f"s: a quiet neighbour is not a lost bus), found {self.bus_timeout_s:g}")
+        lo, hi = fence.altitude_m
+        for fid, alt in altitudes.items():
+            if fence.shape != "none" and alt is not None and not lo <= alt <= hi:
+                yield (f"followers.{fid}.altitude_m: expected within vehicle.geofence.altitude_m "
+                       f"{[lo, hi]}, found {alt}")

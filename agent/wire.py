@@ -115,23 +115,18 @@ class Telemetry(_Record, frozen=True):
 
 
 class Pose(_Record, frozen=True):
-    """A follower's position and velocity at ``stamp_ns`` (period ``tick``), at the fixed
-    rate ``safety.rate_hz``, apart from its beacons, for the others' safety filters;
-    ``reach``: ``Γ Γᵀ`` of its one-period command map, row-major; ``drift``: how far its
-    plant moves over the period without command (empty: not known; docs/safety.md)."""
+    """A follower's position, velocity, reach and drift in period ``tick`` (docs/safety.md)."""
     agent_id: Id
-    seq: Count
     tick: Count
     stamp_ns: Count
     position: PosVec
     velocity: PosVec
-    reach: tuple[float, ...] = ()
-    drift: tuple[float, ...] = ()
+    reach: tuple[float, ...] = ()  # ΓΓᵀ of its command map, row-major (empty: not known)
+    drift: tuple[float, ...] = ()  # its move over a period without command (empty: not known)
 
 
 class SafetyAction(_Record, frozen=True):
-    """A period in which a follower's safety filter changed the controller's ``u_nominal``
-    (the telemetry's ``u`` is what it sent); ``braked``: nothing met every constraint."""
+    """The safety filter changed ``u_nominal`` in period ``tick`` (``braked``: nothing was safe)."""
     agent_id: Id
     tick: Count
     stamp_ns: Count
@@ -230,9 +225,8 @@ Record = (Beacon | LeaderState | Telemetry | TopologyEvent | ClockTick | Ack | P
           | VehicleState | LifecycleChange | VehicleEvent | Command | Pose | SafetyAction)
 _TYPES: Final[dict[str, type[Record]]] = {  # kind (as in its key) -> type, and type.kind
     "beacon": Beacon, "leader": LeaderState, "telemetry": Telemetry, "topology": TopologyEvent,
-    "clock": ClockTick, "ack": Ack, "presence": Presence, "vehicle": VehicleState,
-    "lifecycle": LifecycleChange, "event": VehicleEvent, "cmd": Command, "pose": Pose,
-    "safety": SafetyAction}
+    "clock": ClockTick, "ack": Ack, "presence": Presence, "vehicle": VehicleState, "pose": Pose,
+    "lifecycle": LifecycleChange, "event": VehicleEvent, "cmd": Command, "safety": SafetyAction}
 for _kind, _type in _TYPES.items():
     _type.kind = _kind
 _DECODERS: Final = {k: msgspec.json.Decoder(t | _Version0) for k, t in _TYPES.items()}

@@ -46,7 +46,7 @@ def test_poses_come_at_the_rate_and_round_trip() -> None:
     ticks = [k for k in range(12) if g.pose(k, x) is not None]
     assert ticks == [0, 4, 8]
     p = g.pose(12, x)
-    assert p is not None and p.seq == 4 and p.position == (1.0, 2.0)
+    assert p is not None and p.tick == 12 and p.position == (1.0, 2.0)
     assert decode("pose", encode(p)) == p
     assert len(p.reach) == 4 and len(p.drift) == 2
 
@@ -61,7 +61,7 @@ def _quad_guard(overrides: list[str] = ()) -> Guard:  # type: ignore[assignment]
 
 
 def _pose(g: Guard, who: str, tick: int, pos: tuple[float, float]) -> Pose:
-    return Pose(who, tick + 1, tick, 0, pos, (0.0, 0.0), g.reach)  # a vehicle like g's
+    return Pose(who, tick, 0, pos, (0.0, 0.0), g.reach)  # a vehicle like g's
 
 
 def test_a_silent_neighbour_is_an_inflated_disc_then_the_worst_case_then_a_brake() -> None:

@@ -61,7 +61,7 @@ weights = st.dictionaries(ids, st.floats(min_value=0.0, allow_nan=False, allow_i
                           max_size=8)
 telemetries = st.builds(Telemetry, agent_id=ids, tick=u63, stamp_ns=u63, x=vectors, u=vectors,
                         eta=vectors, graph=graph_names, weights=weights, deadline_misses=u63)
-poses = st.builds(Pose, agent_id=ids, seq=u63, tick=u63, stamp_ns=u63, position=vectors,
+poses = st.builds(Pose, agent_id=ids, tick=u63, stamp_ns=u63, position=vectors,
                   velocity=vectors, reach=vectors, drift=vectors)
 safety_actions = st.builds(SafetyAction, agent_id=ids, tick=u63, stamp_ns=u63,
                            u_nominal=vectors, braked=st.booleans())
