@@ -34,7 +34,7 @@ from agent.errors import PlantError
 from agent.guard import filter_swarm, guard_setup, swarm_poses
 from agent.observer import control_input, coupling_term, discretise_observer, observer_step, predict
 from agent.plant import LinearBackend, Plant, check_input
-from agent.safety import gram_of
+from agent.safety import Neighbours, filter_command, gram_of
 from agent.scenario import Scenario
 from agent.synthesis import Gains
 from agent.topology import active_graph_name, distances, range_update, stamp_ns
@@ -45,6 +45,7 @@ __all__ = ["FollowerBatch", "HostPlants"]
 
 Arr = NDArray[np.float64]
 Idx = NDArray[np.int64]
+Mask = NDArray[np.bool_]
 
 
 class _Edges:
@@ -120,11 +121,12 @@ class FollowerBatch:
         self._pos: slice | Idx = slice(lo, lo + len(self.pos)) if contiguous else self.pos
         self._cache: dict[str, _Used] = {}
         self._last: tuple[int, Arr, Arr, Arr, str, _Used, Arr] | None = None
-        # the safety filter, among the hosted followers (as the engine among all of them;
-        # the poses of followers hosted elsewhere are not exchanged yet: docs/safety.md)
+        # the safety filter: every follower's newest pose, a row each in the scenario's
+        # order -- the hosted followers' made here, the others' heard (lockstep names them,
+        # agent.lockstep); with every follower here and known, the engine's one call
         self.guard = guard_setup(sc)
         if self.guard is not None:
-            pos_l = list(sc.position)
+            pos_l, N = list(sc.position), len(sc.follower_ids)
             self._Ad, self._Bd = np.zeros((p, n, n)), np.zeros((p, n, m_max))
             self._CA, self._CB = np.zeros((p, d, n)), np.zeros((p, d, m_max))
             for i, f in enumerate(self.ids):
@@ -132,9 +134,16 @@ class FollowerBatch:
                                                                         sc.dt_s)
                 self._CA[i], self._CB[i, :, :self.m[i]] = specs[f].A[pos_l], specs[f].B[pos_l]
             self._gram = gram_of(self._Bd[:, self.pos, :])
-            self._ptick: Idx = np.zeros(p, dtype=np.int64)
-            self._ppos, self._pvel, self._pdrift = (np.zeros((p, d)) for _ in range(3))
             self._u_held: Arr = np.zeros((p, m_max))
+            self.prow = {f: i for i, f in enumerate(sc.follower_ids)}  # pose table rows
+            self._mine: Idx = np.array([self.prow[f] for f in self.ids], dtype=np.int64)
+            self._everyone = len(self.ids) == N  # no follower elsewhere
+            self._ptick: Idx = np.zeros(N, dtype=np.int64)
+            self._ppos, self._pvel, self._pdrift = (np.zeros((N, d)) for _ in range(3))
+            self._pgram: Arr = np.zeros((N, d, d))
+            self._pknown = np.zeros(N, dtype=bool)
+            self._said = np.ones((N, 2), dtype=bool)  # reach, drift given (a foreign pose's)
+            self._posed = -1  # the period of the hosted followers' newest poses
         self._records: list[Pose | SafetyAction] = []
 
     def _edge_set(self, g: str) -> _Edges:
@@ -208,6 +217,8 @@ class FollowerBatch:
                 self._version += 1
             self.sseq[r] = 0
             self._lticks.pop(r, None)
+        if self.guard is not None and (pr := self.prow.get(agent_id)) is not None:
+            self._pknown[pr] = False  # no obstacle (a restarted one: its poses from its join)
 
     def drop(self, fid: str) -> None:
         """Take hosted follower ``fid`` out (it raised): no more periods, and the others
@@ -309,35 +320,105 @@ class FollowerBatch:
                                               by_row=True)
         return u
 
+    def poses(self, k: int, x: Arr, skip: Collection[str] = ()) -> list[Pose]:
+        """Period k's poses of the hosted followers (``x`` (p, n): their states at ``t_k``;
+        a velocity is the model's with the command held last), if k is a pose period or
+        the first: kept for the filter, and returned to publish (``skip``: followers whose
+        state could not be read). Lockstep calls it as period k - 1 ends; otherwise
+        :meth:`update` does, and :meth:`safety_records` has them."""
+        g = self.guard
+        if g is None or (k % g.every and k != self.start_tick) or self._posed == k:
+            return []
+        self._posed = k
+        ppos = x[:, self.pos]
+        pvel = (np.einsum("pdn,pn->pd", self._CA, x)
+                + np.einsum("pdm,pm->pd", self._CB, self._u_held))
+        pdrift = np.einsum("pij,pj->pi", self._Ad, x)[:, self.pos] - ppos
+        live = self.active.copy()
+        for f in skip:
+            live[self.row[f]] = False
+        r = self._mine[live]
+        self._ptick[r], self._ppos[r], self._pvel[r] = k, ppos[live], pvel[live]
+        self._pdrift[r], self._pgram[r], self._said[r] = pdrift[live], self._gram[live], True
+        self._pknown[r] = True
+        self._pknown[self._mine[self.active & ~live]] = False
+        ts = self.epoch_ns + stamp_ns(k, self.sc.dt_s)
+        return [Pose(self.ids[i], k, ts, tuple(ppos[i].tolist()), tuple(pvel[i].tolist()),
+                     tuple(self._gram[i].ravel().tolist()), tuple(pdrift[i].tolist()))
+                for i in np.flatnonzero(live).tolist()]
+
+    def hear_pose(self, p: Pose) -> None:
+        """A pose of a follower hosted elsewhere (lockstep: of the pose period the next
+        periods use); an older one than that held is ignored."""
+        r = None if self.guard is None else self.prow.get(p.agent_id)
+        i = self.row.get(p.agent_id)
+        if r is None or (i is not None and self.active[i]) or (
+                self._pknown[r] and p.tick < self._ptick[r]):
+            return
+        d = len(self.pos)
+        self._ptick[r], self._ppos[r], self._pvel[r] = p.tick, p.position, p.velocity
+        self._said[r] = len(p.reach) == d * d, len(p.drift) == d
+        if self._said[r, 0]:
+            self._pgram[r] = np.reshape(p.reach, (d, d))
+        if self._said[r, 1]:
+            self._pdrift[r] = p.drift
+        self._pknown[r] = True
+
     def _filter(self, k: int, x: Arr, u: Arr) -> Arr:
-        """The safety filter on ``u`` as :class:`agent.engine.Engine` runs it (the same
-        calls, so the same bits), its records kept for :meth:`safety_records`."""
+        """The safety filter on ``u``, on every follower's newest pose, aged by whole
+        periods: with every follower hosted here, as :class:`agent.engine.Engine` runs it;
+        else each follower's call as :class:`agent.guard.Guard` makes it (the same calls,
+        so the same bits). Its records are kept for :meth:`safety_records`."""
         g = self.guard
         assert g is not None
         ts = self.epoch_ns + stamp_ns(k, self.sc.dt_s)
-        self._records = []
-        if k % g.every == 0:
-            self._ptick[:] = k
-            self._ppos = x[:, self.pos].copy()
-            self._pvel = (np.einsum("pdn,pn->pd", self._CA, x)
-                          + np.einsum("pdm,pm->pd", self._CB, self._u_held))
-            self._pdrift = np.einsum("pij,pj->pi", self._Ad, x)[:, self.pos] - self._ppos
-            self._records += [Pose(f, k, ts, tuple(self._ppos[i].tolist()),
-                                   tuple(self._pvel[i].tolist()),
-                                   tuple(self._gram[i].ravel().tolist()),
-                                   tuple(self._pdrift[i].tolist()))
-                              for i, f in enumerate(self.ids)]
-        poses = swarm_poses(g, k, self._ptick, self._ppos, self._pvel, self._gram,
-                            self._pdrift, self.sc.dt_s)
-        safe, active, infeasible = filter_swarm(g, x, u, self._Ad, self._Bd, self.pos, poses)
+        self._records = list(self.poses(k, x))
+        if self._everyone and self.active.all() and self._pknown.all():
+            r = self._mine
+            poses = swarm_poses(g, k, self._ptick[r], self._ppos[r], self._pvel[r],
+                                self._pgram[r], self._pdrift[r], self.sc.dt_s)
+            safe, active, infeasible = filter_swarm(g, x, u, self._Ad, self._Bd, self.pos, poses)
+        else:
+            safe, active, infeasible = self._filter_each(k, x, u)
         self._records += [SafetyAction(self.ids[i], k, ts, tuple(u[i, :self.m[i]].tolist()),
                                        bool(infeasible[i]))
                           for i in np.flatnonzero(active).tolist()]
         self._u_held = safe
         return safe
 
+    def _filter_each(self, k: int, x: Arr, u: Arr) -> tuple[Arr, Mask, Mask]:
+        """Each active follower's ``filter_command`` on the others' poses, in the scenario's
+        order, as its :class:`~agent.guard.Guard` alone would call it."""
+        g = self.guard
+        assert g is not None
+        st, d = g.params, len(self.pos)
+        safe = u.copy()
+        active, infeasible = np.zeros(len(self.ids), dtype=bool), np.zeros(len(self.ids), dtype=bool)
+        drift = np.einsum("pij,pj->pi", self._Ad, x)[:, self.pos] - x[:, self.pos]
+        for i in np.flatnonzero(self.active).tolist():
+            sel = np.flatnonzero(self._pknown)
+            sel = sel[sel != self._mine[i]]
+            nb = Neighbours.none(d)
+            if len(sel):
+                age = np.maximum(0, k - self._ptick[sel]) * self.sc.dt_s
+                gram = np.where(self._said[sel, 0, None, None], self._pgram[sel], self._gram[i])
+                nb = Neighbours(self._ppos[sel], self._pvel[sel], age,
+                                np.full(len(sel), g.speed_max_m_s),
+                                np.full(len(sel), g.accel_max_m_s2), np.ones(len(sel), dtype=bool),
+                                gram, self._pdrift[sel] if self._said[sel, 1].all() else None)
+            m, xi = self.m[i], x[i]
+            if st.order == 2:
+                assert g.vel_idx is not None
+                out = filter_command(st, xi[self.pos], u[i, :m], nb, velocity=xi[list(g.vel_idx)])
+            else:
+                out = filter_command(st, xi[self.pos], u[i, :m], nb, drift=drift[i],
+                                     gain=self._Bd[i][self.pos][:, :m])
+            safe[i, :m], active[i], infeasible[i] = out.u, out.active, out.infeasible
+        return safe, active, infeasible
+
     def safety_records(self) -> list[Pose | SafetyAction]:
-        """The poses and safety records of the last :meth:`update`'s period."""
+        """The safety records of the last :meth:`update`'s period (and its poses, unless
+        :meth:`poses` gave them before)."""
         return [r for r in self._records if self.active[self.row[r.agent_id]]]
 
     def _used(self, es: _Edges, sel: Idx) -> _Used:

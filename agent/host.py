@@ -134,6 +134,9 @@ class Host:
         remote = (set(sc.follower_ids) | set(sc.leader_ids)) - hosted
         self.remote_senders = {s for f in self.followers for s in sends[f]} & remote
         self.remote_receivers = {r for a in self.ids for r in recvs[a]} & remote
+        #: the followers elsewhere whose poses the hosted followers' safety filters use
+        self.remote_poses = (set(sc.follower_ids) & remote
+                             if self.followers and sc.safety.enabled else set())
         #: follower -> the followers that hear it (the union of the graphs)
         self._out = {f: recvs[f] & set(sc.follower_ids) for f in sc.follower_ids}
         #: the remote receivers whose progress bounds this host's (lockstep's window)
@@ -210,7 +213,8 @@ class Host:
         return set(watch)
 
     def keys_of(self, agent: str) -> list[str]:
-        """The keys a process of ``agent``'s own would subscribe to (its neighbours')."""
+        """The keys a process of ``agent``'s own would subscribe to (its neighbours'; in
+        lockstep with the safety filter, a follower also every other follower's poses)."""
         sc, lockstep = self.sc, self.clock == "lockstep"
         out = [key(self.swarm, "clock")]
         if agent in self.senders:
@@ -222,6 +226,9 @@ class Host:
             out += [key(self.swarm, "telemetry", a) for a in near]
             out += [key(self.swarm, "ack", a) for a in sorted(self.senders.get(agent, set())
                                                               | self.receivers[agent])]
+            if agent in self.senders and sc.safety.enabled:  # every other's poses
+                others = sorted(set(sc.follower_ids) - {agent})
+                out += [key(self.swarm, kind, f) for kind in ("pose", "ack") for f in others]
         return out
 
     def subscribe(self) -> None:

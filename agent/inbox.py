@@ -10,8 +10,8 @@ dropped). One loop per process owns the agents' state: only it calls :meth:`Inbo
 thread. The owning loop reads the stored fields directly, holding ``cond``.
 
 What the lockstep loop waits for is a set of *needs* (:class:`Needs`): a beacon by
-number, a telemetry record or a leader state by period, or a follower's progress (its
-telemetry up to a period). A callback that stores a record strikes it off and wakes the
+number, a telemetry record, a leader state or a pose by period, or a follower's progress
+(its telemetry up to a period). A callback that stores a record strikes it off and wakes the
 loop only once nothing is missing: a wake-up costs tens of microseconds of CPU, and a
 period brings many records.
 """
@@ -59,24 +59,26 @@ class RuntimeFault(CorralError, RuntimeError):
 @dataclass
 class Needs:
     """What the owning loop waits for: ``beacons`` (sender, seq), ``telemetry`` (sender,
-    tick), ``leaders`` (leader, tick), ``progress`` (follower -> the tick its telemetry
-    must reach) and ``heard_from`` (any record of these agents). Callbacks strike off
-    what arrives."""
+    tick), ``leaders`` (leader, tick), ``poses`` (follower, tick), ``progress`` (follower ->
+    the tick its telemetry must reach) and ``heard_from`` (any record of these agents).
+    Callbacks strike off what arrives."""
 
     beacons: set[tuple[str, int]] = field(default_factory=set)
     telemetry: set[tuple[str, int]] = field(default_factory=set)
     leaders: set[tuple[str, int]] = field(default_factory=set)
+    poses: set[tuple[str, int]] = field(default_factory=set)
     progress: dict[str, int] = field(default_factory=dict)
     heard_from: set[str] = field(default_factory=set)
 
     def __bool__(self) -> bool:
-        return bool(self.beacons or self.telemetry or self.leaders or self.progress
-                    or self.heard_from)
+        return bool(self.beacons or self.telemetry or self.leaders or self.poses
+                    or self.progress or self.heard_from)
 
     def describe(self) -> str:
         parts = [f"beacon #{q} of {s}" for s, q in sorted(self.beacons)]
         parts += [f"telemetry {t} of {s}" for s, t in sorted(self.telemetry)]
         parts += [f"state {t} of {s}" for s, t in sorted(self.leaders)]
+        parts += [f"pose {t} of {s}" for s, t in sorted(self.poses)]
         parts += [f"{s} to reach period {t}" for s, t in sorted(self.progress.items())]
         parts += [f"a word from {s}" for s in sorted(self.heard_from)]
         return ", ".join(parts)
@@ -85,9 +87,9 @@ class Needs:
 class Inbox:
     """Records from bus callbacks, for one owning loop. Thread-safe.
 
-    Keeps each sender's beacons by sequence number and leader states by period (with
-    ``keep``, only the newest few: what realtime needs; without, until the loop prunes
-    what it used, :meth:`prune`), of each follower's telemetry the beacon number it names
+    Keeps each sender's beacons by sequence number, leader states and poses by period
+    (with ``keep``, only the newest few: what realtime needs; without, until the loop
+    prunes what it used, :meth:`prune`), of each follower's telemetry the beacon number it names
     by period, its first and newest period heard, clock messages in order, every agent's
     last word (:class:`~agent.wire.Ack`), and liveliness changes. Payloads that do not
     decode are counted, by the subscription that received them, and dropped.
@@ -103,6 +105,7 @@ class Inbox:
         self.first_tele: dict[str, tuple[int, int]] = {}  # follower -> (tick, seq) first heard
         self.progress: dict[str, int] = {}  # follower -> newest telemetry tick
         self.first_leader: dict[str, int] = {}  # leader -> first tick heard
+        self.first_pose: dict[str, int] = {}  # follower -> tick of its first pose heard
         self.clock: deque[ClockTick] = deque()
         self.acks: dict[str, Ack] = {}
         self.said: dict[str, set[str]] = {}  # ack phase -> the agents whose last word it is
@@ -198,9 +201,13 @@ class Inbox:
         elif isinstance(rec, Pose):
             per_p = self.poses.setdefault(rec.agent_id, {})
             per_p[rec.tick] = rec
+            self.first_pose.setdefault(rec.agent_id, rec.tick)
             if self.keep is not None:
                 while len(per_p) > self.keep:
                     del per_p[min(per_p)]
+            if needs is not None:
+                needs.poses.discard((rec.agent_id, rec.tick))
+                needs.heard_from.discard(rec.agent_id)
         elif isinstance(rec, VehicleState):
             self.vehicles[rec.agent_id] = rec
         elif isinstance(rec, Command):
@@ -247,7 +254,8 @@ class Inbox:
         self.left.append(agent_id)
         # a restarted agent numbers its beacons from 1 again, and runs from its join
         for table in (self.beacons, self.leaders, self.named, self.first_tele,
-                      self.progress, self.first_leader, self.vehicles):
+                      self.progress, self.first_leader, self.poses, self.first_pose,
+                      self.vehicles):
             table.pop(agent_id, None)  # type: ignore[attr-defined]
         _log.warning("%s left (%s) at %d ns", agent_id, how, time.time_ns())
 
@@ -264,13 +272,16 @@ class Inbox:
             self.cond.notify_all()
 
     def prune(self, agent_id: str, beacons_below: int | None = None,
-              ticks_below: int | None = None) -> None:
-        """Forget ``agent_id``'s beacons numbered below ``beacons_below`` and its telemetry
-        and states of periods below ``ticks_below`` (the lockstep loop, once used);
-        ``cond`` held."""
+              ticks_below: int | None = None, poses_below: int | None = None) -> None:
+        """Forget ``agent_id``'s beacons numbered below ``beacons_below``, its telemetry
+        and states of periods below ``ticks_below`` and its poses of periods below
+        ``poses_below`` (the lockstep loop, once used); ``cond`` held."""
         if beacons_below is not None and (per := self.beacons.get(agent_id)):
             for q in [q for q in per if q < beacons_below]:
                 del per[q]
+        if poses_below is not None and (per_p := self.poses.get(agent_id)):
+            for t in [t for t in per_p if t < poses_below]:
+                del per_p[t]
         if ticks_below is not None:
             for table in (self.named.get(agent_id), self.leaders.get(agent_id)):
                 if table:

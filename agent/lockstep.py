@@ -45,7 +45,7 @@ from agent.inbox import WAIT_S, Inbox, Needs, RuntimeFault
 from agent.plant import Plant
 from agent.scenario import Scenario
 from agent.topology import active_graph_name, stamp_ns
-from agent.wire import Beacon, ClockTick, LeaderState
+from agent.wire import Beacon, ClockTick, LeaderState, Pose
 
 __all__ = ["Schedule", "clock_lockstep", "host_lockstep"]
 
@@ -83,7 +83,7 @@ class _Lockstep:
         with self.inbox.cond:
             alive = set(self.inbox.alive)
         self.members = {a: _Member(0 if complete else -1, complete)
-                        for a in host.remote_senders | host.remote_receivers
+                        for a in host.remote_senders | host.remote_receivers | host.remote_poses
                         if complete or a in alive}
         self.leader_ids = set(sc.leader_ids)
         self.resubscribe, self.started, self.k = False, False, start
@@ -119,6 +119,9 @@ class _Lockstep:
         self.resubscribe |= bool(new)  # done by the loop, the inbox released
         h.watch = watch
         self.receivers = sorted(watch)
+        # whose poses a pose period waits for: every follower elsewhere (the filter's)
+        self.posers = [f for f in sc.follower_ids if f in h.remote_poses or f in h.out] \
+            if self.batch is not None and self.batch.guard is not None else []
 
     # -- who is in the run ----------------------------------------------------------
 
@@ -159,12 +162,13 @@ class _Lockstep:
 
     # -- what period k needs ----------------------------------------------------------
 
-    def _plan(self, k: int) -> tuple[Needs, list[Beacon], list[LeaderState]]:
+    def _plan(self, k: int) -> tuple[Needs, list[Beacon], list[LeaderState], list[Pose]]:
         """What is still missing for period k, and what to hear once nothing is; ``cond``
         held."""
         inbox, batch, needs = self.inbox, self.batch, Needs()
         hear: list[Beacon] = []
         states: list[LeaderState] = []
+        poses: list[Pose] = []
         floor = k - LOOKAHEAD  # the window, on those whose progress bounds everyone's
         if floor >= 0:
             for r in self.receivers:
@@ -173,7 +177,9 @@ class _Lockstep:
                         and not self._done(r)):
                     needs.progress[r] = floor
         if batch is None:
-            return needs, hear, states
+            return needs, hear, states, poses
+        if batch.guard is not None and k % batch.guard.every == 0:
+            self._poses(k, needs, poses)
         sc = self.sc
         graph = sc.topology.graph if sc.topology.switching != "schedule" else \
             active_graph_name(sc, k)
@@ -228,9 +234,30 @@ class _Lockstep:
             newer = [b for b in per.values() if b.tick <= k and b.seq > heard]
             if newer:
                 hear.append(max(newer, key=lambda b: b.seq))
-        return needs, hear, states
+        return needs, hear, states, poses
 
-    def _wait(self, k: int) -> tuple[list[Beacon], list[LeaderState]] | None:
+    def _poses(self, k: int, needs: Needs, poses: list[Pose]) -> None:
+        """Pose period k: every follower elsewhere's pose of period k (sent as its period
+        k - 1 ended, or at its join), as the engine takes them; ``cond`` held. Not waited
+        for: one that left, or joined after k, or ran its last period before k - 1; and,
+        of one already running when this host joined, a pose sent before this host
+        subscribed."""
+        inbox = self.inbox
+        for j in self.posers:
+            m = self.members.get(j)
+            if m is None or k < m.since:
+                continue
+            p = inbox.poses.get(j, {}).get(k)
+            first = inbox.first_pose.get(j)
+            if p is not None:
+                poses.append(p)
+            elif self._done(j, k - 1):
+                pass
+            elif m.complete or (first is not None and k >= first):
+                needs.poses.add((j, k))
+            elif first is None:
+                needs.heard_from.add(j)
+    def _wait(self, k: int) -> tuple[list[Beacon], list[LeaderState], list[Pose]] | None:
         """Wait until period k has all it needs; what to hear, or None if the clock said
         stop. Raises RuntimeFault if nothing comes for WAIT_S."""
         inbox = self.inbox
@@ -248,10 +275,10 @@ class _Lockstep:
                     finally:
                         inbox.cond.acquire()
                     continue
-                needs, hear, states = self._plan(k)
+                needs, hear, states, poses = self._plan(k)
                 if not needs:
                     self._prune(k, hear)
-                    return hear, states
+                    return hear, states, poses
                 if self.host.held:  # what others may be waiting for goes before we wait
                     inbox.cond.release()
                     try:
@@ -281,6 +308,8 @@ class _Lockstep:
                             ticks_below=k - 1)
         for r in self.receivers:
             inbox.prune(r, ticks_below=k - 1)
+        for j in self.posers:
+            inbox.prune(j, poses_below=k + 1)
 
     # -- the run ----------------------------------------------------------------------
 
@@ -304,11 +333,14 @@ class _Lockstep:
         t0 = time.perf_counter()
         x = None
         pending: list[Beacon] = []
+        poses: list[Pose] = []
         if batch is not None and plants is not None:
             x, failed = plants.state()
             self._failed(failed)
             if self.start < K:
-                pending = batch.trigger(self.start, x)
+                pending, poses = batch.trigger(self.start, x), batch.poses(self.start, x)
+        for p in poses:
+            h.publish(p.agent_id, p)
         for b in pending:
             h.stats[b.agent_id].broadcasts += 1
             h.publish(b.agent_id, b)
@@ -321,7 +353,7 @@ class _Lockstep:
             if got is None:
                 h.flush()
                 return
-            hear, states = got
+            hear, states, heard_poses = got
             if h.speed:
                 delay = t0 + (k - self.start) * sc.dt_s / h.speed - time.perf_counter()
                 if delay > 0:
@@ -340,15 +372,18 @@ class _Lockstep:
                 batch.hear_leader(ls)
             for b in hear:
                 batch.hear(b, k)
+            for p in heard_poses:
+                batch.hear_pose(p)
             u = batch.update(k, x)
             self._failed(plants.apply(u, batch.m))
             # a follower whose next state cannot be read still says how its period went
             x, failing = plants.state()
             pending = batch.trigger(k + 1, x, skip=failing) if k + 1 < K else []
+            poses = batch.poses(k + 1, x, skip=failing) if k + 1 < K else []
             for tele in batch.telemetry():
                 if h.publish(tele.agent_id, tele):
                     h.stats[tele.agent_id].ticks += 1
-            for rec in batch.safety_records():
+            for rec in [*batch.safety_records(), *poses]:
                 h.publish(rec.agent_id, rec)
             self._failed(failing)
             for b in pending:

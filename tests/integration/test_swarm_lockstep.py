@@ -21,7 +21,7 @@ from tests.conftest import PAPER, ROOT
 def _records(path: Path) -> dict[str, list[dict]]:  # type: ignore[type-arg]
     out: dict[str, list[dict]] = {}  # type: ignore[type-arg]
     for topic, kind, _t, rec in read_session(path).messages:
-        if kind in ("beacon", "telemetry", "leader", "topology"):
+        if kind in ("beacon", "telemetry", "leader", "topology", "pose", "safety"):
             obj = json.loads(encode(rec))
             out.setdefault(topic, []).append(obj)
     return out
@@ -38,7 +38,9 @@ def _assert_same(a: dict[str, list[dict]], b: dict[str, list[dict]]) -> None:  #
             for field, vx in x.items():
                 vy = y[field]
                 if isinstance(vx, list):
-                    np.testing.assert_allclose(vx, vy, rtol=0, atol=1e-9,
+                    # a pose's velocity, drift, reach: C A x products, as large as A makes them
+                    rtol = 1e-9 if "/pose/" in topic and field != "position" else 0.0
+                    np.testing.assert_allclose(vx, vy, rtol=rtol, atol=1e-9,
                                                err_msg=f"{topic} tick {x['tick']} {field}")
                 elif isinstance(vx, dict):
                     assert vx.keys() == vy.keys(), topic
@@ -50,8 +52,6 @@ def _assert_same(a: dict[str, list[dict]], b: dict[str, list[dict]]) -> None:  #
 
 
 def _sim_and_swarm(tmp_path: Path, scenario: Path, sets: list[str], hosts: str) -> None:
-    if hosts not in ("auto", "1"):  # followers on several hosts: they do not exchange poses
-        sets = [*sets, "--set", "safety.enabled=false"]  # yet (docs/safety.md)
     assert main(["sim", str(scenario), *sets, "--out", str(tmp_path / "sim"), "--quiet"]) == 0
     assert main(["swarm", str(scenario), *sets, "--hosts", hosts,
                  "--out", str(tmp_path / "swarm"), "--quiet"]) == 0
@@ -64,9 +64,10 @@ def _sim_and_swarm(tmp_path: Path, scenario: Path, sets: list[str], hosts: str) 
     assert s1["containment_error_final"] == pytest.approx(s2["containment_error_final"], abs=1e-9)
 
 
-#: per-agent (the deployment layout), the default, one host for everything, and three hosts
-#: (leaders and followers on different ones, records crossing both ways)
-LAYOUTS = ["per-agent", "auto", "1", "3"]
+#: per-agent (the deployment layout), the default, one host for everything, two hosts (the
+#: followers split), three (leaders and followers on different ones, records crossing both
+#: ways); the safety filter on, its poses crossing between hosts
+LAYOUTS = ["per-agent", "auto", "1", "2", "3"]
 
 
 @pytest.mark.slow
@@ -74,6 +75,18 @@ LAYOUTS = ["per-agent", "auto", "1", "3"]
 @pytest.mark.parametrize("overrides", [["duration_s=4"], ["duration_s=3", "trigger.hold=model"]])
 def test_lockstep_swarm_equals_sim(tmp_path: Path, overrides: list[str], hosts: str) -> None:
     _sim_and_swarm(tmp_path, PAPER, [a for o in overrides for a in ("--set", o)], hosts)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("hosts", ["per-agent", "2"])
+def test_lockstep_swarm_with_a_pose_every_other_period_equals_sim(tmp_path: Path,
+                                                                  hosts: str) -> None:
+    """Poses every second period (the others' aged by one period in between, their discs
+    grown at a speed limit): each host waits for every other follower's pose of the pose
+    period, as the engine uses them."""
+    sets = ["duration_s=3", "topology.switching=fixed", "safety.rate_hz=50",
+            "safety.speed_max_m_s=20"]
+    _sim_and_swarm(tmp_path, PAPER, [a for o in sets for a in ("--set", o)], hosts)
 
 
 @pytest.mark.slow

@@ -16,7 +16,7 @@ from agent.engine import Engine
 from agent.plant import LinearBackend
 from agent.scenario import Scenario, load_scenario
 from agent.synthesis import Gains, synthesise
-from agent.wire import Beacon, Pose, SafetyAction, Telemetry, encode
+from agent.wire import Beacon, Pose, SafetyAction, Telemetry, decode, encode
 from sim_plant.linear import LinearPlant
 from tests.conftest import PAPER, PLANAR
 
@@ -76,7 +76,8 @@ def _core_records(sc: Scenario, gains: dict[str, Gains]) -> Records:
 
 def _batch_records(sc: Scenario, gains: dict[str, Gains],
                    groups: Sequence[Sequence[str]]) -> Records:
-    """The followers in batches ``groups`` (hosts), each hearing the others' beacons."""
+    """The followers in batches ``groups`` (hosts), each hearing the others' beacons and
+    poses, in the lockstep order (a pose of period k + 1 as period k ends)."""
     specs = {f.id: f for f in sc.followers}
     leaders = [LeaderCore(sc, ld.id) for ld in sc.leaders]
     batches = [FollowerBatch(sc, gains, g) for g in groups]
@@ -84,7 +85,13 @@ def _batch_records(sc: Scenario, gains: dict[str, Gains],
               for g in groups]
     recs: Records = []
     pending = [b.trigger(0, pl.state()[0]) for b, pl in zip(batches, plants, strict=True)]
+    poses = [b.poses(0, pl.state()[0]) for b, pl in zip(batches, plants, strict=True)]
     for k in range(sc.ticks):
+        for i, mine in enumerate(poses):
+            for p in mine:
+                _add(recs, sc, p)
+                for b in (b for j, b in enumerate(batches) if j != i):
+                    b.hear_pose(decode("pose", encode(p)))  # type: ignore[arg-type]
         for ld in leaders:
             s = ld.state(k)
             for b in batches:
@@ -96,12 +103,13 @@ def _batch_records(sc: Scenario, gains: dict[str, Gains],
                     if j != i:
                         b.hear(bc, k)
         teles: list[Telemetry] = []
-        pending = []
+        pending, poses = [], []
         for b, pl in zip(batches, plants, strict=True):
             assert not pl.apply(b.update(k, pl.state()[0]), b.m)
             x, failed = pl.state()
             assert not failed
             pending.append(b.trigger(k + 1, x) if k + 1 < sc.ticks else [])
+            poses.append(b.poses(k + 1, x) if k + 1 < sc.ticks else [])
             teles += b.telemetry()
             for rec in b.safety_records():
                 _add(recs, sc, rec)  # type: ignore[arg-type]
@@ -140,6 +148,8 @@ def _compare(a: Records, b: Records, atol: float = 1e-9) -> None:
 
 
 PAPER_CASES = [[], ["trigger.hold=model"], ["coupling.law=fixed", "trigger.rule=relative"]]
+ONE, TWO, EACH = [["F1", "F2", "F3", "F4"]], [["F1", "F3"], ["F4", "F2"]], [["F1"], ["F2"],
+                                                                             ["F3"], ["F4"]]
 
 
 @pytest.mark.parametrize("overrides", PAPER_CASES)
@@ -153,14 +163,15 @@ def test_cores_reproduce_engine_paper(overrides: list[str]) -> None:
                          ids=["poses-every-period", "poses-every-2nd"])
 def test_cores_reproduce_engine_with_the_safety_filter_at_work(overrides: list[str]) -> None:
     """The filter changes u in some periods (the paper without switching, 8 s), and the
-    cores, fed each other's poses, still equal the engine -- with stale poses too; one
-    host of every follower is the cores bit for bit."""
+    cores, fed each other's poses, still equal the engine -- with stale poses too; hosts,
+    however the followers are shared out among them, are the cores bit for bit."""
     sc = load_scenario(PAPER, ["duration_s=8", "topology.switching=fixed", *overrides])
     gains = synthesise(sc)
     engine, cores = _engine_records(sc, gains), _core_records(sc, gains)
     assert any("/safety/" in topic for topic, _ in engine)
     _compare(engine, cores)
-    _compare(cores, _batch_records(sc, gains, [list(sc.follower_ids)]), atol=0.0)
+    for groups in (ONE, TWO, EACH):
+        _compare(cores, _batch_records(sc, gains, groups), atol=0.0)
 
 
 def test_cores_reproduce_engine_range_topology() -> None:
@@ -169,18 +180,12 @@ def test_cores_reproduce_engine_range_topology() -> None:
     _compare(_engine_records(sc, gains), _core_records(sc, gains))
 
 
-ONE, TWO, EACH = [["F1", "F2", "F3", "F4"]], [["F1", "F3"], ["F4", "F2"]], [["F1"], ["F2"],
-                                                                             ["F3"], ["F4"]]
-
-
 @pytest.mark.parametrize(("overrides", "groups"), [
     ([], ONE), ([], TWO), ([], EACH), (PAPER_CASES[1], TWO), (PAPER_CASES[2], ONE)])
 def test_batches_are_the_cores_bit_for_bit(overrides: list[str], groups: list[list[str]]) -> None:
-    """However the followers are shared out among hosts; and so they reproduce the engine.
-    (Split over several hosts, without the safety filter: the hosts do not exchange poses
-    yet, each filters among its own followers -- docs/safety.md.)"""
-    split = ["safety.enabled=false"] if len(groups) > 1 else []
-    sc = load_scenario(PAPER, ["duration_s=2.5", *overrides, *split])
+    """However the followers are shared out among hosts (hearing each other's poses); and
+    so they reproduce the engine."""
+    sc = load_scenario(PAPER, ["duration_s=2.5", *overrides])
     gains = synthesise(sc)
     cores = _core_records(sc, gains)
     _compare(cores, _batch_records(sc, gains, groups), atol=0.0)
