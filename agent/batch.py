@@ -10,14 +10,16 @@ hold it, the coupling term it held, its trigger clock and beacon numbers, its ra
 edges. What the host has heard of each *sender* -- a follower's last beacon, a leader's
 state -- is one row of a sender table shared by the hosted followers that hear it,
 since they hear the same records (one subscription per key and process); the beacons
-of a hosted follower are heard in-process, as it broadcasts them.
+of a hosted follower are heard in-process, as it broadcasts them. The safety filter runs
+on every follower's newest pose, one table in the scenario's order (the hosted ones'
+made here, the others' heard: :meth:`FollowerBatch.hear_pose`).
 
 :class:`HostPlants` steps the hosted followers' plants: linear ones together (the same
 exact discretisation as :class:`~agent.plant.LinearBackend`), any other backend one by one.
 
 Not thread-safe: one loop owns a batch (bus callbacks only hand records to that loop).
 
-One module, though just over 400 lines: the batch and the plants it steps share their row
+One module, though over 400 lines: the batch and the plants it steps share their row
 order and one period's arrays, and must stay bit for bit what the engine computes.
 """
 
@@ -31,21 +33,18 @@ from numpy.typing import NDArray
 from agent import trigger as trig
 from agent.coupling import edge_weights
 from agent.errors import PlantError
-from agent.guard import filter_swarm, guard_setup, swarm_poses
+from agent.guard import HostGuard, guard_setup
 from agent.observer import control_input, coupling_term, discretise_observer, observer_step, predict
 from agent.plant import LinearBackend, Plant, check_input
-from agent.safety import Neighbours, filter_command, gram_of
 from agent.scenario import Scenario
 from agent.synthesis import Gains
 from agent.topology import active_graph_name, distances, range_update, stamp_ns
 from agent.wire import Beacon, LeaderState, Pose, SafetyAction, Telemetry
-from sim_plant.linear import zoh_discretise
 
 __all__ = ["FollowerBatch", "HostPlants"]
 
 Arr = NDArray[np.float64]
 Idx = NDArray[np.int64]
-Mask = NDArray[np.bool_]
 
 
 class _Edges:
@@ -121,29 +120,9 @@ class FollowerBatch:
         self._pos: slice | Idx = slice(lo, lo + len(self.pos)) if contiguous else self.pos
         self._cache: dict[str, _Used] = {}
         self._last: tuple[int, Arr, Arr, Arr, str, _Used, Arr] | None = None
-        # the safety filter: every follower's newest pose, a row each in the scenario's
-        # order -- the hosted followers' made here, the others' heard (lockstep names them,
-        # agent.lockstep); with every follower here and known, the engine's one call
-        self.guard = guard_setup(sc)
-        if self.guard is not None:
-            pos_l, N = list(sc.position), len(sc.follower_ids)
-            self._Ad, self._Bd = np.zeros((p, n, n)), np.zeros((p, n, m_max))
-            self._CA, self._CB = np.zeros((p, d, n)), np.zeros((p, d, m_max))
-            for i, f in enumerate(self.ids):
-                self._Ad[i], self._Bd[i, :, :self.m[i]] = zoh_discretise(specs[f].A, specs[f].B,
-                                                                        sc.dt_s)
-                self._CA[i], self._CB[i, :, :self.m[i]] = specs[f].A[pos_l], specs[f].B[pos_l]
-            self._gram = gram_of(self._Bd[:, self.pos, :])
-            self._u_held: Arr = np.zeros((p, m_max))
-            self.prow = {f: i for i, f in enumerate(sc.follower_ids)}  # pose table rows
-            self._mine: Idx = np.array([self.prow[f] for f in self.ids], dtype=np.int64)
-            self._everyone = len(self.ids) == N  # no follower elsewhere
-            self._ptick: Idx = np.zeros(N, dtype=np.int64)
-            self._ppos, self._pvel, self._pdrift = (np.zeros((N, d)) for _ in range(3))
-            self._pgram: Arr = np.zeros((N, d, d))
-            self._pknown = np.zeros(N, dtype=bool)
-            self._said = np.ones((N, 2), dtype=bool)  # reach, drift given (a foreign pose's)
-            self._posed = -1  # the period of the hosted followers' newest poses
+        self.guard = guard_setup(sc)  # the safety filter's parameters (None: off)
+        self._hg = None if self.guard is None else HostGuard(sc, self.guard, self.ids,
+                                                             epoch_ns, start_tick)
         self._records: list[Pose | SafetyAction] = []
 
     def _edge_set(self, g: str) -> _Edges:
@@ -217,8 +196,8 @@ class FollowerBatch:
                 self._version += 1
             self.sseq[r] = 0
             self._lticks.pop(r, None)
-        if self.guard is not None and (pr := self.prow.get(agent_id)) is not None:
-            self._pknown[pr] = False  # no obstacle (a restarted one: its poses from its join)
+        if self._hg is not None:
+            self._hg.forget(agent_id)
 
     def drop(self, fid: str) -> None:
         """Take hosted follower ``fid`` out (it raised): no more periods, and the others
@@ -308,8 +287,8 @@ class FollowerBatch:
         w = edge_weights(d, sc.coupling)
         z = coupling_term(SH[src], self.hat[dst], w, dst, len(self.ids))
         u = control_input(self.K1, self.K2, x, self.eta)
-        if self.guard is not None:
-            u = self._filter(k, x, u)
+        if self._hg is not None:
+            u, self._records = self._hg.filter(k, x, u, self.active)
         self._last = (k, x, u, self.eta, gname, used, w)
         hold = sc.trigger.hold  # row by row: bit for bit what each core alone computes
         self.eta = observer_step(self.eta, z, sc.gamma, self.obs, hold, by_row=True)
@@ -321,100 +300,23 @@ class FollowerBatch:
         return u
 
     def poses(self, k: int, x: Arr, skip: Collection[str] = ()) -> list[Pose]:
-        """Period k's poses of the hosted followers (``x`` (p, n): their states at ``t_k``;
-        a velocity is the model's with the command held last), if k is a pose period or
-        the first: kept for the filter, and returned to publish (``skip``: followers whose
-        state could not be read). Lockstep calls it as period k - 1 ends; otherwise
-        :meth:`update` does, and :meth:`safety_records` has them."""
-        g = self.guard
-        if g is None or (k % g.every and k != self.start_tick) or self._posed == k:
+        """Period k's poses of the hosted followers (``x`` (p, n): their states at ``t_k``),
+        if k is a pose period or the first, to publish (``skip``: followers whose state
+        could not be read). Lockstep calls it as period k - 1 ends; otherwise
+        :meth:`update` makes them, and :meth:`safety_records` has them."""
+        if self._hg is None:
             return []
-        self._posed = k
-        ppos = x[:, self.pos]
-        pvel = (np.einsum("pdn,pn->pd", self._CA, x)
-                + np.einsum("pdm,pm->pd", self._CB, self._u_held))
-        pdrift = np.einsum("pij,pj->pi", self._Ad, x)[:, self.pos] - ppos
         live = self.active.copy()
         for f in skip:
             live[self.row[f]] = False
-        r = self._mine[live]
-        self._ptick[r], self._ppos[r], self._pvel[r] = k, ppos[live], pvel[live]
-        self._pdrift[r], self._pgram[r], self._said[r] = pdrift[live], self._gram[live], True
-        self._pknown[r] = True
-        self._pknown[self._mine[self.active & ~live]] = False
-        ts = self.epoch_ns + stamp_ns(k, self.sc.dt_s)
-        return [Pose(self.ids[i], k, ts, tuple(ppos[i].tolist()), tuple(pvel[i].tolist()),
-                     tuple(self._gram[i].ravel().tolist()), tuple(pdrift[i].tolist()))
-                for i in np.flatnonzero(live).tolist()]
+        return self._hg.poses(k, x, live, self.active)
 
     def hear_pose(self, p: Pose) -> None:
         """A pose of a follower hosted elsewhere (lockstep: of the pose period the next
-        periods use); an older one than that held is ignored."""
-        r = None if self.guard is None else self.prow.get(p.agent_id)
+        periods use); one older than that held is ignored."""
         i = self.row.get(p.agent_id)
-        if r is None or (i is not None and self.active[i]) or (
-                self._pknown[r] and p.tick < self._ptick[r]):
-            return
-        d = len(self.pos)
-        self._ptick[r], self._ppos[r], self._pvel[r] = p.tick, p.position, p.velocity
-        self._said[r] = len(p.reach) == d * d, len(p.drift) == d
-        if self._said[r, 0]:
-            self._pgram[r] = np.reshape(p.reach, (d, d))
-        if self._said[r, 1]:
-            self._pdrift[r] = p.drift
-        self._pknown[r] = True
-
-    def _filter(self, k: int, x: Arr, u: Arr) -> Arr:
-        """The safety filter on ``u``, on every follower's newest pose, aged by whole
-        periods: with every follower hosted here, as :class:`agent.engine.Engine` runs it;
-        else each follower's call as :class:`agent.guard.Guard` makes it (the same calls,
-        so the same bits). Its records are kept for :meth:`safety_records`."""
-        g = self.guard
-        assert g is not None
-        ts = self.epoch_ns + stamp_ns(k, self.sc.dt_s)
-        self._records = list(self.poses(k, x))
-        if self._everyone and self.active.all() and self._pknown.all():
-            r = self._mine
-            poses = swarm_poses(g, k, self._ptick[r], self._ppos[r], self._pvel[r],
-                                self._pgram[r], self._pdrift[r], self.sc.dt_s)
-            safe, active, infeasible = filter_swarm(g, x, u, self._Ad, self._Bd, self.pos, poses)
-        else:
-            safe, active, infeasible = self._filter_each(k, x, u)
-        self._records += [SafetyAction(self.ids[i], k, ts, tuple(u[i, :self.m[i]].tolist()),
-                                       bool(infeasible[i]))
-                          for i in np.flatnonzero(active).tolist()]
-        self._u_held = safe
-        return safe
-
-    def _filter_each(self, k: int, x: Arr, u: Arr) -> tuple[Arr, Mask, Mask]:
-        """Each active follower's ``filter_command`` on the others' poses, in the scenario's
-        order, as its :class:`~agent.guard.Guard` alone would call it."""
-        g = self.guard
-        assert g is not None
-        st, d = g.params, len(self.pos)
-        safe = u.copy()
-        active, infeasible = np.zeros(len(self.ids), dtype=bool), np.zeros(len(self.ids), dtype=bool)
-        drift = np.einsum("pij,pj->pi", self._Ad, x)[:, self.pos] - x[:, self.pos]
-        for i in np.flatnonzero(self.active).tolist():
-            sel = np.flatnonzero(self._pknown)
-            sel = sel[sel != self._mine[i]]
-            nb = Neighbours.none(d)
-            if len(sel):
-                age = np.maximum(0, k - self._ptick[sel]) * self.sc.dt_s
-                gram = np.where(self._said[sel, 0, None, None], self._pgram[sel], self._gram[i])
-                nb = Neighbours(self._ppos[sel], self._pvel[sel], age,
-                                np.full(len(sel), g.speed_max_m_s),
-                                np.full(len(sel), g.accel_max_m_s2), np.ones(len(sel), dtype=bool),
-                                gram, self._pdrift[sel] if self._said[sel, 1].all() else None)
-            m, xi = self.m[i], x[i]
-            if st.order == 2:
-                assert g.vel_idx is not None
-                out = filter_command(st, xi[self.pos], u[i, :m], nb, velocity=xi[list(g.vel_idx)])
-            else:
-                out = filter_command(st, xi[self.pos], u[i, :m], nb, drift=drift[i],
-                                     gain=self._Bd[i][self.pos][:, :m])
-            safe[i, :m], active[i], infeasible[i] = out.u, out.active, out.infeasible
-        return safe, active, infeasible
+        if self._hg is not None and (i is None or not self.active[i]):
+            self._hg.hear(p)
 
     def safety_records(self) -> list[Pose | SafetyAction]:
         """The safety records of the last :meth:`update`'s period (and its poses, unless

@@ -3,7 +3,8 @@
 one-period map, the others' ``pose/<id>`` records as its neighbours (docs/safety.md).
 
 :func:`guard_setup` reads the scenario once; :class:`Guard` is one follower's (a core's),
-:func:`swarm_poses` and :func:`filter_swarm` the engine's whole-swarm call. Both give each
+:class:`HostGuard` an agent host's followers', :func:`swarm_poses` and
+:func:`filter_swarm` the engine's whole-swarm call. Both give each
 follower the same rows in the same order -- the others in the scenario's order, each with
 the pose of the newest pose period, aged by whole periods -- so a lockstep swarm equals
 ``corral sim``. Pose periods are every ``round(1 / (rate_hz dt_s))`` periods from 0.
@@ -32,7 +33,7 @@ from agent.topology import stamp_ns
 from agent.wire import Pose, SafetyAction
 from sim_plant.linear import zoh_discretise
 
-__all__ = ["Guard", "GuardSetup", "filter_swarm", "guard_setup", "swarm_poses"]
+__all__ = ["Guard", "GuardSetup", "HostGuard", "filter_swarm", "guard_setup", "swarm_poses"]
 
 Arr = NDArray[np.float64]
 
@@ -208,6 +209,133 @@ class Guard:
         return out.u, SafetyAction(self.id, k, self.epoch_ns + stamp_ns(k, self.sc.dt_s),
                                    tuple(np.asarray(u, dtype=np.float64).tolist()),
                                    out.infeasible)
+
+
+class HostGuard:
+    """The filter of an agent host's followers ``ids`` (the rows of its
+    :class:`~agent.batch.FollowerBatch`, in that order), on every follower's newest pose:
+    one table in the scenario's order, the hosted followers' rows made here, the others'
+    heard. With every follower hosted and known it makes the engine's one call
+    (:func:`filter_swarm`); else each follower's :func:`~agent.safety.filter_command` as
+    its :class:`Guard` alone would (the same bits). Not thread-safe: its batch's loop."""
+
+    def __init__(self, sc: Scenario, setup: GuardSetup, ids: list[str], epoch_ns: int = 0,
+                 start_tick: int = 0) -> None:
+        self.sc, self.setup, self.ids = sc, setup, ids
+        self.epoch_ns, self.start_tick = epoch_ns, start_tick
+        specs = {f.id: f for f in sc.followers}
+        self.m = [specs[f].B.shape[1] for f in ids]
+        p, n, d, m_max = len(ids), sc.n, len(sc.position), max(self.m, default=1)
+        self.pos = np.array(sc.position, dtype=np.int64)
+        self.Ad, self.Bd = np.zeros((p, n, n)), np.zeros((p, n, m_max))
+        self.CA, self.CB = np.zeros((p, d, n)), np.zeros((p, d, m_max))
+        for i, f in enumerate(ids):
+            Ad, Bd, CA, CB = _maps(sc, specs[f])
+            self.Ad[i], self.Bd[i, :, :self.m[i]], self.CA[i], self.CB[i, :, :self.m[i]] = \
+                Ad, Bd, CA, CB
+        self.gram = gram_of(self.Bd[:, self.pos, :])
+        self.u_held: Arr = np.zeros((p, m_max))
+        self.row = {f: i for i, f in enumerate(sc.follower_ids)}  # of the table
+        self.mine: NDArray[np.int64] = np.array([self.row[f] for f in ids], dtype=np.int64)
+        N = len(sc.follower_ids)
+        self.everyone = p == N  # no follower elsewhere
+        self.tick: NDArray[np.int64] = np.zeros(N, dtype=np.int64)
+        self.ppos, self.pvel, self.drift = (np.zeros((N, d)) for _ in range(3))
+        self.pgram: Arr = np.zeros((N, d, d))
+        self.known = np.zeros(N, dtype=bool)
+        self.said = np.ones((N, 2), dtype=bool)  # reach, drift given (a foreign pose may not)
+        self.posed = -1  # the period of the hosted followers' newest poses
+
+    def poses(self, k: int, x: Arr, live: NDArray[np.bool_], active: NDArray[np.bool_]
+              ) -> list[Pose]:
+        """Period k's poses of the hosted followers ``live`` (x (p, n): their states at
+        ``t_k``; a velocity is the model's with the command held last), if k is a pose
+        period or the first and they are not made yet: kept, and returned to publish. An
+        ``active`` follower not ``live`` (its state unread) is not known."""
+        if (k % self.setup.every and k != self.start_tick) or self.posed == k:
+            return []
+        self.posed = k
+        ppos = x[:, self.pos]
+        pvel = (np.einsum("pdn,pn->pd", self.CA, x)
+                + np.einsum("pdm,pm->pd", self.CB, self.u_held))
+        pdrift = np.einsum("pij,pj->pi", self.Ad, x)[:, self.pos] - ppos
+        r = self.mine[live]
+        self.tick[r], self.ppos[r], self.pvel[r] = k, ppos[live], pvel[live]
+        self.drift[r], self.pgram[r], self.said[r] = pdrift[live], self.gram[live], True
+        self.known[r] = True
+        self.known[self.mine[active & ~live]] = False
+        ts = self.epoch_ns + stamp_ns(k, self.sc.dt_s)
+        return [Pose(self.ids[i], k, ts, tuple(ppos[i].tolist()), tuple(pvel[i].tolist()),
+                     tuple(self.gram[i].ravel().tolist()), tuple(pdrift[i].tolist()))
+                for i in np.flatnonzero(live).tolist()]
+
+    def hear(self, p: Pose) -> None:
+        """A pose of a follower hosted elsewhere (an older one than that held: ignored)."""
+        r = self.row.get(p.agent_id)
+        if r is None or (self.known[r] and p.tick < self.tick[r]):
+            return
+        d = len(self.pos)
+        self.tick[r], self.ppos[r], self.pvel[r] = p.tick, p.position, p.velocity
+        self.said[r] = len(p.reach) == d * d, len(p.drift) == d
+        if self.said[r, 0]:
+            self.pgram[r] = np.reshape(p.reach, (d, d))
+        if self.said[r, 1]:
+            self.drift[r] = p.drift
+        self.known[r] = True
+
+    def forget(self, agent_id: str) -> None:
+        """A follower that left is no obstacle (a restarted one: its poses from its join)."""
+        if (r := self.row.get(agent_id)) is not None:
+            self.known[r] = False
+
+    def filter(self, k: int, x: Arr, u: Arr, active: NDArray[np.bool_]
+               ) -> tuple[Arr, list[Pose | SafetyAction]]:
+        """Period k's commands ``u`` (p, m_max) of the ``active`` hosted followers
+        filtered (x (p, n): their states), and the period's records: the poses, unless
+        :meth:`poses` made them before, and a :class:`~agent.wire.SafetyAction` for each
+        follower whose command the filter changed."""
+        g = self.setup
+        records: list[Pose | SafetyAction] = list(self.poses(k, x, active, active))
+        if self.everyone and active.all() and self.known.all():
+            r = self.mine
+            poses = swarm_poses(g, k, self.tick[r], self.ppos[r], self.pvel[r], self.pgram[r],
+                                self.drift[r], self.sc.dt_s)
+            safe, changed, braked = filter_swarm(g, x, u, self.Ad, self.Bd, self.pos, poses)
+        else:
+            safe, changed, braked = self._each(k, x, u, active)
+        ts = self.epoch_ns + stamp_ns(k, self.sc.dt_s)
+        records += [SafetyAction(self.ids[i], k, ts, tuple(u[i, :self.m[i]].tolist()),
+                                 bool(braked[i])) for i in np.flatnonzero(changed).tolist()]
+        self.u_held = safe
+        return safe, records
+
+    def _each(self, k: int, x: Arr, u: Arr, active: NDArray[np.bool_]
+              ) -> tuple[Arr, NDArray[np.bool_], NDArray[np.bool_]]:
+        """Each active follower's call on the others' poses in the scenario's order, as
+        :meth:`Guard.neighbours` and :meth:`Guard.filter` make it."""
+        g, st, d, p = self.setup, self.setup.params, len(self.pos), len(self.ids)
+        safe = u.copy()
+        changed, braked = np.zeros(p, dtype=bool), np.zeros(p, dtype=bool)
+        drift = np.einsum("pij,pj->pi", self.Ad, x)[:, self.pos] - x[:, self.pos]
+        for i in np.flatnonzero(active).tolist():
+            sel = np.flatnonzero(self.known)
+            sel = sel[sel != self.mine[i]]
+            nb, n = Neighbours.none(d), len(sel)
+            if n:
+                age = np.maximum(0, k - self.tick[sel]) * self.sc.dt_s
+                gram = np.where(self.said[sel, 0, None, None], self.pgram[sel], self.gram[i])
+                nb = Neighbours(self.ppos[sel], self.pvel[sel], age, np.full(n, g.speed_max_m_s),
+                                np.full(n, g.accel_max_m_s2), np.ones(n, dtype=bool), gram,
+                                self.drift[sel] if self.said[sel, 1].all() else None)
+            m, xi = self.m[i], x[i]
+            if st.order == 2:
+                assert g.vel_idx is not None
+                out = filter_command(st, xi[self.pos], u[i, :m], nb, velocity=xi[list(g.vel_idx)])
+            else:
+                out = filter_command(st, xi[self.pos], u[i, :m], nb, drift=drift[i],
+                                     gain=self.Bd[i][self.pos][:, :m])
+            safe[i, :m], changed[i], braked[i] = out.u, out.active, out.infeasible
+        return safe, changed, braked
 
 
 def _or_none(gain: Arr) -> Arr | None:

@@ -9,13 +9,19 @@ simulation (a lookahead of one period):
   trigger depends on its own state only -- and publishes its beacon of period k + 1 if it
   fired, and period k's ``Telemetry`` whose ``seq`` is the number of its newest beacon
   after that check: the beacon its receivers use in period k + 1. A period's initial
-  broadcast (period 0, or a joiner's first) always fires and is number 1.
+  broadcast (period 0, or a joiner's first) always fires and is number 1;
+* with the safety filter, a follower publishes its pose of period k + 1, if that is a pose
+  period, right after it advanced period k (its pose of period 0, or a joiner's first, at
+  the start).
 
 So follower i runs period k once it holds, of each sender j of period k's graph, the
 telemetry of period k - 1 and the beacon it names (period 0: beacon 1), or the leader's
 state of period k (a sender whose edge is off is not waited for: its newest beacon is
-heard, propagated from its own period, when the edge is on again). What it uses is named by numbers the senders chose deterministically, not by
-the order in which records arrive, so a lockstep run equals ``corral sim``. No agent runs
+heard, propagated from its own period, when the edge is on again); and, when k is a pose
+period, every other follower's pose of period k, which the periods up to the next pose
+period use, as the engine does. What it uses is named by numbers the senders chose
+deterministically, not by the order in which records arrive, so a lockstep run equals
+``corral sim``. No agent runs
 more than :data:`~agent.host.LOOKAHEAD` periods ahead of a follower that hears it (it
 waits for that follower's telemetry of period k - LOOKAHEAD), so inboxes stay bounded.
 

@@ -1,6 +1,7 @@
 """A foreign session floods a running swarm's keys with malformed payloads: every one is
 counted as rejected, none reaches a controller (the run still equals corral sim), no
-process dies."""
+process dies -- in the default layout and with a process per agent (whose followers hear
+each other's poses)."""
 
 from __future__ import annotations
 
@@ -19,7 +20,8 @@ from tests.integration.swarmtools import attach, processes
 
 pytestmark = pytest.mark.slow
 OVERRIDES = ["duration_s=6"]
-KEYS = ["beacon/F1", "beacon/F3", "leader/L5", "leader/L7", "clock", "ack/F2", "telemetry/F4"]
+KEYS = ["beacon/F1", "beacon/F3", "leader/L5", "leader/L7", "clock", "ack/F2", "telemetry/F4",
+        "pose/F2"]
 FOLLOWERS, LEADERS = ("F1", "F2", "F3", "F4"), ("L5", "L6", "L7")
 
 
@@ -36,16 +38,19 @@ def _listens_to(agent: str) -> set[str]:
     clock; a follower its senders' beacons and leader states and the telemetry of the
     followers it hears (the beacon each period uses); the acks (joins) of those it hears
     and of those that hear it; a leader, the telemetry of F1 (of the four followers that
-    hear it, all depending on each other, it needs one's progress: agent.host.flow_watch)."""
+    hear it, all depending on each other, it needs one's progress: agent.host.flow_watch);
+    a follower, every other follower's poses (its safety filter's)."""
     others = set(FOLLOWERS) - {agent}
     if agent in LEADERS:
         return {"clock", "telemetry/F1", *(f"ack/{f}" for f in FOLLOWERS)}
     return {"clock", *(f"beacon/{f}" for f in others), *(f"leader/{ld}" for ld in LEADERS),
-            *(f"telemetry/{f}" for f in others), *(f"ack/{a}" for a in others | set(LEADERS))}
+            *(f"telemetry/{f}" for f in others), *(f"ack/{a}" for a in others | set(LEADERS)),
+            *(f"pose/{f}" for f in others)}
 
 
-def test_foreign_payloads_are_rejected_and_harmless(tmp_path: Path) -> None:
-    sw, watch = processes(tmp_path / "swarm", OVERRIDES, speed=2.0)
+@pytest.mark.parametrize("hosts", ["auto", "per-agent"])
+def test_foreign_payloads_are_rejected_and_harmless(tmp_path: Path, hosts: str) -> None:
+    sw, watch = processes(tmp_path / "swarm", OVERRIDES, speed=2.0, hosts=hosts)
     sent: dict[str, int] = {}
     with sw:
         attach(sw, watch)
