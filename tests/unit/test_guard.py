@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from agent.engine import Engine
-from agent.guard import Guard, guard_setup
+from agent.guard import Guard, HostGuard, guard_setup
 from agent.scenario import load_scenario, scenario_from_dict
 from agent.synthesis import synthesise
 from agent.wire import Pose, SafetyAction, Telemetry, decode, encode
@@ -131,3 +131,31 @@ def test_boxed_in_by_drift_brakes_and_the_run_records_it() -> None:
     assert any(braked)
     assert int(eng.safety_infeasible.sum()) == sum(braked)
     assert np.isfinite(us).all()
+
+
+def test_a_hosts_followers_are_filtered_as_each_guard_alone() -> None:
+    """HostGuard (an agent host's followers) on poses heard from elsewhere -- one without
+    reach or drift (a foreign producer's), one older than that held (ignored) -- gives
+    each follower what its Guard alone gives, bit for bit."""
+    sc = load_scenario(PAPER, ["safety.speed_max_m_s=5"])
+    setup = guard_setup(sc)
+    assert setup is not None
+    hg = HostGuard(sc, setup, ["F1", "F3"])
+    alone = {f: Guard(sc, setup, f) for f in ("F1", "F3")}
+    x = np.array([[0.0, 0.0], [0.2, 0.1]])  # F1, F3 at t_4 (a pose period)
+    mine = hg.poses(4, x, np.ones(2, dtype=bool), np.ones(2, dtype=bool))
+    heard = [Pose("F2", 4, 0, (0.15, -0.1), (1.0, 0.0), alone["F1"].reach, (0.01, 0.0)),
+             Pose("F4", 3, 0, (-0.2, 0.05), (0.0, 1.0)),  # says no reach, no drift
+             Pose("F2", 2, 0, (9.0, 9.0), (0.0, 0.0))]  # older than F2's pose of 4
+    for p in heard:
+        hg.hear(p)
+    for g in alone.values():
+        for p in [*mine, *heard]:
+            g.hear(p)
+    u = np.array([[3.0], [-2.0]])
+    safe, records = hg.filter(4, x, u, np.ones(2, dtype=bool))
+    for i, f in enumerate(("F1", "F3")):
+        want, action = alone[f].filter(4, x[i], u[i])
+        assert np.array_equal(safe[i], want)
+        assert [r for r in records if r.agent_id == f] == ([] if action is None else [action])
+    assert any(isinstance(r, SafetyAction) for r in records)

@@ -25,7 +25,7 @@ from agent.plant import LinearBackend
 from agent.runtime import run_clock
 from agent.scenario import Scenario, load_scenario
 from agent.synthesis import synthesise
-from agent.wire import Beacon, Dims, LeaderState, Telemetry, decode, encode, key, parse_key
+from agent.wire import Beacon, Dims, LeaderState, Pose, Telemetry, decode, encode, key, parse_key
 from tests.conftest import PAPER
 
 
@@ -67,7 +67,7 @@ def _run(sc: Scenario, groups: Sequence[Sequence[str]], fail: dict[str, int] | N
 
     def record(k: str, payload: bytes) -> None:
         kind = parse_key(k)[1]
-        if kind in ("beacon", "telemetry", "leader"):
+        if kind in ("beacon", "telemetry", "leader", "pose", "safety"):
             with lock:
                 seen.setdefault(k, []).append(decode(kind, payload))
 
@@ -111,7 +111,8 @@ def _run(sc: Scenario, groups: Sequence[Sequence[str]], fail: dict[str, int] | N
 def _engine(sc: Scenario) -> dict[str, list[object]]:
     out: dict[str, list[object]] = {}
     Engine(sc, synthesise(sc)).run(sink=lambda k, kind, _ts, payload: out.setdefault(
-        k, []).append(decode(kind, payload)) if kind in ("beacon", "telemetry", "leader") else None)
+        k, []).append(decode(kind, payload)) if kind in ("beacon", "telemetry", "leader", "pose",
+                                                         "safety") else None)
     return out
 
 
@@ -126,7 +127,8 @@ def _obj(rec: object) -> dict[str, object]:
     ([["L5"], ["L6"], ["L7"], ["F1"], ["F2"], ["F3"], ["F4"]], "model"),
 ])
 def test_hosts_equal_the_engine(groups: list[list[str]], hold: str) -> None:
-    """With the graphs switching every 0.5 s: a sender's word is used when its edge is on."""
+    """With the graphs switching every 0.5 s: a sender's word is used when its edge is on;
+    the safety filter on, its poses crossing between hosts."""
     sc = load_scenario(PAPER, ["duration_s=1.6", "topology.dwell_s=0.5", f"trigger.hold={hold}"])
     got, stats = _run(sc, groups)
     want = _engine(sc)
@@ -150,9 +152,12 @@ def test_hosts_equal_the_engine(groups: list[list[str]], hold: str) -> None:
     assert all(s.ticks == sc.ticks and not s.failed for s in stats.values())
 
 
-def test_a_failing_agent_leaves_and_the_rest_goes_on() -> None:
+@pytest.mark.parametrize("groups", [[["L5", "L6", "L7", "F1", "F2", "F3", "F4"]],
+                                    [["L5", "L6", "L7", "F1", "F2"], ["F3", "F4"]]])
+def test_a_failing_agent_leaves_and_the_rest_goes_on(groups: list[list[str]]) -> None:
+    """On one host, or on a host apart (whose poses the others no longer wait for)."""
     sc = load_scenario(PAPER, ["duration_s=1.5", "topology.switching=fixed"])  # G1: F4 -> F1
-    got, stats = _run(sc, [["L5", "L6", "L7", "F1", "F2", "F3", "F4"]], fail={"F4": 60})
+    got, stats = _run(sc, groups, fail={"F4": 60})
     assert "PlantError: failing as asked" in stats["F4"].failed
     tele = {f: [r for r in got[key(sc.swarm, "telemetry", f)] if isinstance(r, Telemetry)]
             for f in sc.follower_ids}
@@ -235,3 +240,30 @@ def test_the_loop_is_woken_once_what_it_needs_is_in() -> None:
     assert woken.wait(5.0)
     t.join()
     assert not needs and inbox.named["F2"] == {5: 1} and inbox.progress["F2"] == 5
+
+
+def test_a_pose_strikes_its_need_off_and_goes_once_used() -> None:
+    inbox = Inbox(Dims(eta=2, position=2), keep=None)
+    woken = threading.Event()
+    needs = Needs(poses={("F2", 4)})
+    assert needs.describe() == "pose 4 of F2"
+
+    def loop() -> None:
+        with inbox.cond:
+            inbox.wait_needs(needs, 10.0)
+        woken.set()
+
+    t = threading.Thread(target=loop)
+    t.start()
+    for tick in (6, 4):  # one ahead comes first
+        pose = Pose("F2", tick, 10 * tick, (1.0, 2.0), (0.0, 0.5), (1.0, 0.0, 0.0, 1.0))
+        inbox.on_message("corral/s/pose/F2", encode(pose))
+    assert woken.wait(5.0)
+    t.join()
+    assert not needs and sorted(inbox.poses["F2"]) == [4, 6] and inbox.first_pose["F2"] == 6
+    with inbox.cond:
+        inbox.prune("F2", poses_below=5)
+    assert sorted(inbox.poses["F2"]) == [6]
+    inbox.on_alive("corral/s/alive/F2", True)
+    inbox.on_alive("corral/s/alive/F2", False)  # left: a restarted one starts again
+    assert "F2" not in inbox.poses and "F2" not in inbox.first_pose
