@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from agent.wire import Telemetry
 from corral.session import Session
-from corral.summary import Series, pairwise_distances
+from corral.summary import Series, nearest_pair, pairwise_distances
 
 FloatArray = NDArray[np.float64]
 _DPI = 100
@@ -109,19 +109,27 @@ def hull(series: Series) -> Figure:
 
 
 def separation(series: Series, d_safe_m: float | None) -> Figure:
+    """Every two followers' distance over time, up to 8 followers (28 lines); beyond, the
+    closest two's at each period (every pair would be p²/2 lines)."""
     fig, (ax,) = _figure(1, height=3.2)
-    dist, names = pairwise_distances(series)
-    for c, (a, b) in enumerate(names):
-        ax.plot(series.t, dist[:, c], label=f"{a}–{b}", color=f"C{c % 10}", linewidth=1.0)
+    if len(series.followers) <= 8:
+        dist, names = pairwise_distances(series)
+        for c, (a, b) in enumerate(names):
+            ax.plot(series.t, dist[:, c], label=f"{a}–{b}", color=f"C{c % 10}", linewidth=1.0)
+        what, lines = "every two followers", len(names)
+    else:
+        ax.plot(series.t, nearest_pair(series), label="the closest two", color="C0",
+                linewidth=1.0)
+        what, lines = "the closest two followers", 1
     if d_safe_m is not None:
         ax.axhline(d_safe_m, color="red", linestyle="--", linewidth=1.2,
                    label=f"d_safe {d_safe_m:g}")
     ax.set_yscale("log")
     ax.set_ylabel("distance")
     ax.set_xlabel("t (s)")
-    ax.set_title("Distance between every two followers (in the plane of position)")
+    ax.set_title(f"Distance between {what} (in the plane of position)")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(loc="upper right", ncol=min(6, len(names) + 1), fontsize="small")
+    ax.legend(loc="upper right", ncol=min(6, lines + 1), fontsize="small")
     return fig
 
 

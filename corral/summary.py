@@ -386,22 +386,33 @@ def pairwise_distances(series: Series) -> tuple[FloatArray, list[tuple[str, str]
     return np.linalg.norm(pos[:, ii] - pos[:, jj], axis=2), names
 
 
+def nearest_pair(series: Series) -> FloatArray:
+    """(T,) the distance between the two closest followers at each recorded period, in
+    the plane of ``position`` (those still there; NaN with fewer than two): from every
+    pair up to 32 followers, beyond from each period's k-d tree (scipy) -- every pair of
+    every period is p²/2 distances a period."""
+    pos = series.positions("x")
+    out = np.full(len(pos), np.nan)
+    if pos.ndim < 3 or pos.shape[1] < 2:
+        return out
+    if pos.shape[1] <= 32:
+        ii, jj = np.triu_indices(pos.shape[1], k=1)
+        dist = np.linalg.norm(pos[:, ii] - pos[:, jj], axis=2)
+        some = np.isfinite(dist).any(axis=1)
+        out[some] = np.nanmin(dist[some], axis=1)
+        return out
+    for t, row in enumerate(pos):
+        at = row[np.isfinite(row).all(axis=1)]
+        if len(at) >= 2:
+            d, _ = cKDTree(at).query(at, k=2)
+            out[t] = float(d[:, 1].min())
+    return out
+
+
 def _min_pairwise(series: Series) -> float | None:
     """The least distance between two followers at any tick (those still there)."""
-    pos = series.positions("x")
-    p = pos.shape[1]
-    if p < 2 or len(pos) == 0:
-        return None
-    if p > 32:  # every pair of every tick is p²/2 distances a tick: each tick's nearest pair
-        best = np.inf
-        for row in pos:
-            at = row[np.isfinite(row).all(axis=1)]
-            if len(at) >= 2:
-                d, _ = cKDTree(at).query(at, k=2)
-                best = min(best, float(d[:, 1].min()))
-        return _num(best) if np.isfinite(best) else None
-    dist, _ = pairwise_distances(series)
-    finite = dist[np.isfinite(dist)]
+    near = nearest_pair(series)
+    finite = near[np.isfinite(near)]
     return _num(finite.min()) if len(finite) else None
 
 

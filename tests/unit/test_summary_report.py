@@ -243,7 +243,7 @@ def test_min_pairwise_equals_every_pair(p: int) -> None:
     """The least pairwise distance, small swarms from every pair and large ones from each
     tick's nearest pair, is the least over every pair of every tick, gone followers (NaN)
     left out; a tick with one follower left has no pair."""
-    from corral.summary import _min_pairwise
+    from corral.summary import _min_pairwise, nearest_pair
 
     rng = np.random.default_rng(p)
     pos = rng.normal(size=(40, p, 2)) * 10.0
@@ -258,5 +258,9 @@ def test_min_pairwise_equals_every_pair(p: int) -> None:
     ii, jj = np.triu_indices(p, k=1)
     every = np.linalg.norm(pos[:, ii] - pos[:, jj], axis=2)
     assert _min_pairwise(Positions()) == pytest.approx(every[np.isfinite(every)].min(), rel=1e-9)
+    near = nearest_pair(Positions())  # the report's line: each tick's closest two
+    some = np.isfinite(every).any(axis=1)
+    np.testing.assert_allclose(near[some], np.nanmin(every[some], axis=1), rtol=1e-9)
+    assert np.isnan(near[~some]).all()
     pos[:, 1:] = np.nan
     assert _min_pairwise(Positions()) is None
