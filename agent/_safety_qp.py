@@ -21,6 +21,7 @@ the polytope is empty.
 from __future__ import annotations
 
 import itertools
+import math
 
 import daqp
 import numpy as np
@@ -35,6 +36,9 @@ Mask = NDArray[np.bool_]
 RTOL = 1e-9
 #: DAQP's primal feasibility tolerance (its default is 1e-6)
 PRIMAL_TOL = 1e-10
+#: added to a row's squared norm when ranking rows (no division by zero; the rows' norms
+#: are far above it)
+_NN_FLOOR = 1e-200
 #: what DAQP is told for an absent bound
 _BIG = 1e30
 _EYE: dict[int, Arr] = {}
@@ -55,20 +59,61 @@ def _ok(Ax: Arr, b: Arr) -> Mask:
 def _daqp(u: Arr, A: Arr, b: Arr, lo: Arr, hi: Arr) -> Arr | None:
     """DAQP on one follower's QP (the bounds as its simple bounds); None: infeasible (the
     caller brakes)."""
-    m = u.shape[0]
-    bu = np.concatenate([hi, np.full(b.shape[0], _BIG)])
-    bl = np.concatenate([lo, b])
-    n = bu.shape[0]
+    m, n = u.shape[0], u.shape[0] + b.shape[0]
+    bu = np.empty(n)
+    bl = np.empty(n)
+    # DAQP takes ±1e30 for "no bound"; it keeps every row to PRIMAL_TOL
+    np.minimum(hi, _BIG, out=bu[:m])
+    bu[m:] = _BIG
+    np.maximum(lo, -_BIG, out=bl[:m])
+    np.maximum(b, -_BIG, out=bl[m:])
     sense = _SENSE.get(n)
     if sense is None:
         sense = _SENSE[n] = np.zeros(n, dtype=np.int32)
-    # DAQP takes ±1e30 for "no bound"; it keeps every row to PRIMAL_TOL
-    x, _, flag, _ = daqp.solve(_eye(m), -u, np.ascontiguousarray(A), np.minimum(bu, _BIG),
-                               np.maximum(bl, -_BIG), sense, primal_tol=PRIMAL_TOL)
-    if flag != 1 or not np.isfinite(x).all():
+    x, _, flag, _ = daqp.solve(_eye(m), -u, np.ascontiguousarray(A), bu, bl, sense,
+                               primal_tol=PRIMAL_TOL)
+    if flag != 1 or not math.isfinite(float(x.sum())):
         return None
-    out: Arr = np.clip(x, lo, hi)  # the simple bounds then hold exactly
+    out: Arr = np.minimum(np.maximum(x, lo), hi)  # the simple bounds then hold exactly
     return out
+
+
+def _one_row(u: Arr, A: Arr, b: Arr, Au: Arr, lo: Arr, hi: Arr) -> Arr | None:
+    """The closed form where it is exact: the projection of ``u`` onto the half-space of
+    the row it violates most (by distance). Every point of the polytope lies in that
+    half-space, so if the projection meets every other row and the bounds, it is the
+    polytope's projection too (a KKT point with that one row active). None: it does not
+    (two or more rows, or a bound, in force; DAQP decides)."""
+    nn = np.add.reduce(A * A, axis=1)
+    v = b - Au
+    # the squared distance to each violated row's half-space, signed (a zero row, which
+    # only ``0 ≥ 1`` has, comes out huge and is refused below)
+    k = int((v * np.abs(v) / (nn + _NN_FLOOR)).argmax())
+    vk, nk = float(v[k]), float(nn[k])
+    if not (vk > 0.0 and nk > 0.0):  # no row violated (a bound is), or 0 ≥ 1: DAQP
+        return None
+    x: Arr = u + A[k] * (vk / nk)
+    Ax = np.add.reduce(A * x, axis=1)
+    Ax[k] = b[k]  # on the row by construction (to rounding)
+    if np.count_nonzero(Ax >= b) == b.shape[0] and all(
+            lo_j <= x_j <= hi_j
+            for x_j, lo_j, hi_j in zip(x.tolist(), lo.tolist(), hi.tolist(), strict=True)):
+        return x
+    return None
+
+
+def _solve(u: Arr, A: Arr, b: Arr, lo: Arr, hi: Arr) -> tuple[Arr, bool, bool]:
+    """One follower's QP, both stages (:func:`project_one`)."""
+    # elementwise, not a matrix product: a batch and one follower get the same bits
+    Au = np.add.reduce(A * u, axis=1)
+    if np.count_nonzero(Au >= b) == b.shape[0] and all(
+            lo_j <= u_j <= hi_j
+            for u_j, lo_j, hi_j in zip(u.tolist(), lo.tolist(), hi.tolist(), strict=True)):
+        return u, False, True
+    x = _one_row(u, A, b, Au, lo, hi) if b.shape[0] else None
+    if x is None:
+        x = _daqp(u, A, b, lo, hi)
+    return (u, True, False) if x is None else (x, True, True)
 
 
 def project_one(u: Arr, A: Arr, b: Arr, lo: Arr, hi: Arr) -> tuple[Arr, bool, bool]:
@@ -78,24 +123,22 @@ def project_one(u: Arr, A: Arr, b: Arr, lo: Arr, hi: Arr) -> tuple[Arr, bool, bo
     feasible (``x`` is then ``u`` itself, bit for bit); ``feasible`` False: empty (``x``
     is then ``u``, for the caller to replace). No NaN for finite inputs.
     """
-    if (A @ u >= b).all() and (u >= lo).all() and (u <= hi).all():
-        return u, False, True
-    x = _daqp(u, A, b, lo, hi)
-    return (u, True, False) if x is None else (x, True, True)
+    return _solve(u, A, b, lo, hi)
 
 
 def project(u: Arr, A: Arr, b: Arr, lo: Arr, hi: Arr) -> tuple[Arr, Mask, Mask]:
     """:func:`project_one` for a batch, by the same stages: ``u`` (B, m), ``A`` (B, N, m),
     ``b`` (B, N) (a padding row has ``a = 0``, ``b = −inf``), ``lo``/``hi`` (B, m).
-    Returns ``x`` (B, m), ``changed`` and ``feasible`` (B,)."""
+    Returns ``x`` (B, m), ``changed`` and ``feasible`` (B,). Each follower gets what
+    :func:`project_one` gives it with its live rows, bit for bit."""
     x = u.copy()
-    Au = np.einsum("bnm,bm->bn", A, u)
+    Au = np.add.reduce(A * u[:, None, :], axis=2)
     changed = ~((Au >= b).all(axis=1) & (u >= lo).all(axis=1) & (u <= hi).all(axis=1))
     feasible = np.ones(u.shape[0], dtype=bool)
     for i in np.flatnonzero(changed).tolist():
         live = b[i] > -np.inf
-        xi = _daqp(u[i], A[i][live], b[i][live], lo[i], hi[i])
-        if xi is None:
+        xi, changed[i], ok = _solve(u[i], A[i][live], b[i][live], lo[i], hi[i])
+        if not ok:
             feasible[i] = False
         else:
             x[i] = xi
@@ -157,7 +200,7 @@ def project_enum_one(u: Arr, A: Arr, b: Arr, lo: Arr, hi: Arr) -> tuple[Arr, boo
     N, m = Af.shape
     Au = Af @ u
     viol = Au < bf
-    usable = (Af * Af).sum(axis=1) > 0.0
+    usable = np.add.reduce(Af * Af, axis=1) > 0.0
     for size in range(1, m + 1):
         combos = np.array(list(itertools.combinations(range(N), size)),
                           dtype=np.int64).reshape(-1, size)

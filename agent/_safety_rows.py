@@ -37,12 +37,13 @@ _HUGE = HUGE
 # ``a u ≥ b`` of the edges in range, ``a`` (E', m), ``b`` (E',), with which edges those are.
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Own:
     """The followers of a call, batch-shaped: ``pos`` (P, d), ``vel`` (P, d) or None,
     ``drift`` (P, d) or None (zero), ``gain`` (P, d, m) or None (``dt·I``), the input
-    limits ``lo``/``hi`` (P, m) and ``step_max`` (P,): the largest ‖displacement‖ in a
-    period those limits allow."""
+    limits ``lo``/``hi`` (P, m), ``step_max`` (P,): the largest ‖displacement‖ in a
+    period those limits allow, and ``brake`` (P,): the deceleration those limits allow in
+    every direction (the inscribed radius of the box; second order)."""
 
     pos: Arr
     vel: Arr | None
@@ -52,6 +53,18 @@ class Own:
     hi: Arr
     step_max: Arr
     gram: Arr | None  # (P, d, d) Γ Γᵀ; None: ``dt² I`` (velocity commands)
+    brake: Arr | None = None
+
+
+def _at(arr: Arr, owner: Index) -> Arr:
+    """Row ``owner`` of a per-follower array, one row per edge; a call for one follower
+    (every owner 0) broadcasts its one row instead of copying it. Only for arrays that
+    meet an edge-shaped one in the next operation: the values, and so the bits, are the
+    same either way."""
+    if arr.shape[0] == 1:
+        return arr
+    out: Arr = arr[owner]
+    return out
 
 
 def gram_of(gain: Arr) -> Arr:
@@ -62,24 +75,29 @@ def gram_of(gain: Arr) -> Arr:
     return out
 
 
-def _shares(params: SafetyParams, own: Own, owner: Index, e: Arr, nb: Neighbours
+def _shares(params: SafetyParams, own: Own, owner: Index, e: Arr, nb: Neighbours, ee: Arr
             ) -> Arr | float:
     """Each edge's share σ of the pair's condition: ``params.share`` when the neighbours'
     reach is not known; otherwise by reach along the line of centres,
     ``σ_i = c_i / (c_i + c_j)``, ``c = √(eᵀ Γ Γᵀ e)`` -- the follower that can move along
     ``e`` takes the part the other cannot (a one-input plant moves along one direction
-    only), and the two shares add up to 1 (docs/safety.md, "Sharing the avoidance")."""
+    only), and the two shares add up to 1 (docs/safety.md, "Sharing the avoidance").
+    ``ee`` (E,): ``‖e‖²``."""
     if nb.gram is None:
         return params.share
     if own.gram is None:  # velocity commands: dt ‖e‖
-        ci = params.dt_s * np.sqrt((e * e).sum(axis=1))
+        ci = params.dt_s * np.sqrt(ee)
     else:
-        ci = np.sqrt(np.maximum((e[:, :, None] * own.gram[owner] * e[:, None, :])
-                                .sum(axis=(1, 2)), 0.0))
-    cj = np.sqrt(np.maximum((e[:, :, None] * nb.gram * e[:, None, :]).sum(axis=(1, 2)), 0.0))
+        ci = np.sqrt(np.maximum(np.add.reduce(e[:, :, None] * _at(own.gram, owner)
+                                              * e[:, None, :], axis=(1, 2)), 0.0))
+    cj = np.sqrt(np.maximum(np.add.reduce(e[:, :, None] * nb.gram * e[:, None, :],
+                                          axis=(1, 2)), 0.0))
     tot = ci + cj
-    out: Arr = np.where(tot > _TINY * (1.0 + (e * e).sum(axis=1)),
-                        ci / np.where(tot > 0, tot, 1.0), params.share)
+    split = tot > _TINY * (1.0 + ee)
+    if np.count_nonzero(split) == split.shape[0]:  # every pair has a direction to share
+        whole: Arr = ci / tot
+        return whole
+    out: Arr = np.where(split, ci / np.where(tot > 0, tot, 1.0), params.share)
     return out
 
 
@@ -99,21 +117,33 @@ def own_of(params: SafetyParams, pos: Arr, u: Arr, vel: Arr | None, drift: Arr |
     if gain is not None and gain.shape != (P, dim, m):
         raise SafetyError(f"safety: expected a gain {(P, dim, m)}, found {gain.shape}")
     lo1, hi1, unorm = params._bounds(m)
-    lo, hi = (lo1[None], hi1[None]) if P == 1 else (np.tile(lo1, (P, 1)), np.tile(hi1, (P, 1)))
-    if params.order == 2 and params.v_max_m_s is not None:
+    vmax = params.v_max_m_s if params.order == 2 else None
+    if P == 1 and gain is None:  # one follower of velocity commands: the cached rows
+        lo, hi, step, brake = params._one(m)
+    else:
+        lo, hi = (lo1[None], hi1[None]) if P == 1 else (np.tile(lo1, (P, 1)),
+                                                          np.tile(hi1, (P, 1)))
+        step = (np.full(P, params.dt_s * unorm) if gain is None
+                else np.linalg.norm(gain, ord=2, axis=(1, 2)) * unorm)
+        brake = _brake_of(lo, hi) if params.order == 2 and vmax is None else None
+    if vmax is not None:
         assert vel is not None
-        vmax = np.array(params.v_max_m_s[:m], dtype=np.float64)
-        lo2 = np.maximum(lo, (-vmax - vel) / params.dt_s)
-        hi2 = np.minimum(hi, (vmax - vel) / params.dt_s)
+        vm = np.array(vmax[:m], dtype=np.float64)
+        lo2 = np.maximum(lo, (-vm - vel) / params.dt_s)
+        hi2 = np.minimum(hi, (vm - vel) / params.dt_s)
         ok = lo2 <= hi2  # a speed already past its limit: the acceleration limits alone
         lo, hi = np.where(ok, lo2, lo), np.where(ok, hi2, hi)
-    if gain is None:
-        step = np.full(P, params.dt_s * unorm)
-    else:
-        step = np.linalg.norm(gain, ord=2, axis=(1, 2)) * unorm
+        brake = _brake_of(lo, hi)
     if drift is not None:
-        step = step + np.sqrt((drift * drift).sum(axis=1))
-    return Own(pos, vel, drift, gain, lo, hi, step, None if gain is None else gram_of(gain))
+        step = step + np.sqrt(np.add.reduce(drift * drift, axis=1))
+    return Own(pos, vel, drift, gain, lo, hi, step, None if gain is None else gram_of(gain),
+               brake)
+
+
+def _brake_of(lo: Arr, hi: Arr) -> Arr:
+    """(P,) the deceleration input limits ``lo``/``hi`` (P, m) allow in every direction."""
+    out: Arr = np.minimum(np.minimum.reduce(-lo, axis=1), np.minimum.reduce(hi, axis=1))
+    return out
 
 
 def _row_a(own: Own, owner: Index, e0: Arr, dt: float) -> Arr:
@@ -140,71 +170,100 @@ def _rows_first(params: SafetyParams, own: Own, owner: Index, e_pose: Arr, nb: N
     d, dt = params.d_safe_m, params.dt_s
     kappa, R = params.alpha_per_s * dt, params.radius_m
     age = nb.age_s
-    dist = np.sqrt((e_pose * e_pose).sum(axis=1))
-    share = _shares(params, own, owner, e_pose, nb)
-    if not age.any() and nb.cooperative.all():  # every pose fresh, every one filters
-        keep = np.flatnonzero(dist <= R)
-        e0, ow = e_pose[keep], owner[keep]
-        sh = share if isinstance(share, float) else share[keep]
-        b = -(sh * kappa) * (dist[keep] ** 2 - d * d)
+    k = age.shape[0]
+    ee = np.add.reduce(e_pose * e_pose, axis=1)
+    dist = np.sqrt(ee)
+    share = _shares(params, own, owner, e_pose, nb, ee)
+    if not np.count_nonzero(age) and np.count_nonzero(nb.cooperative) == k:
+        # every pose fresh, every one filters
+        inr = dist <= R
+        if np.count_nonzero(inr) == k:
+            keep, e0, ow, sh, dk = np.arange(k), e_pose, owner, share, dist
+        else:
+            keep = np.flatnonzero(inr)
+            e0, ow, dk = e_pose[keep], owner[keep], dist[keep]
+            sh = share if isinstance(share, float) else share[keep]
+        b = -(sh * kappa) * (dk ** 2 - d * d)
         if nb.drift_m is not None and own.drift is not None:
             # both drifts known: the pair's relative drift is shared too, so neither is
             # left to stop alone a drift it can barely push against
-            rel = own.drift[ow] - nb.drift_m[keep]
-            b = b - sh * 2.0 * (e0 * rel).sum(axis=1)
+            rel = _at(own.drift, ow) - (nb.drift_m if keep.size == k else nb.drift_m[keep])
+            b = b - sh * 2.0 * np.add.reduce(e0 * rel, axis=1)
             return _row_a(own, ow, e0, dt), b, keep
     else:
         # unknown limits (inf) as a huge finite bound: no inf × 0, and such a disc is
         # simply everywhere
         smax = np.minimum(nb.speed_max_m_s, _HUGE)
-        timed_out = age > params.pose_timeout_s
+        fresh = age <= params.pose_timeout_s  # not timed out
         r = smax * age
         r1 = r + smax * dt
-        e0, move = e_pose, None
-        useB = (nb.accel_max_m_s2 < _HUGE) & ~timed_out
-        if useB.any():
-            amax = np.where(useB, nb.accel_max_m_s2, 0.0)
-            tau1 = age + dt
-            cB1 = nb.velocity_m_s * tau1[:, None]
-            dB = e_pose - cB1
-            rB1 = 0.5 * amax * tau1 * tau1
-            useB &= np.sqrt((dB * dB).sum(axis=1)) - rB1 > dist - r1
-            if useB.any():
-                cB = nb.velocity_m_s * age[:, None]
-                e0 = np.where(useB[:, None], e_pose - cB, e_pose)
-                move = np.where(useB[:, None], nb.velocity_m_s * dt, 0.0)
-                r = np.where(useB, 0.5 * amax * age * age, r)
-                r1 = np.where(useB, rB1, r1)
-                dist = np.sqrt((e0 * e0).sum(axis=1))
+        e0 = e_pose
+        useB = (nb.accel_max_m_s2 < _HUGE) & fresh
+        nB = np.count_nonzero(useB)
+        if nB:
+            amax = nb.accel_max_m_s2 if nB == k else np.where(useB, nb.accel_max_m_s2, 0.0)
+            # disc B one period on (column 0) and now (column 1), in one go
+            tau = age[:, None] + _next_now(dt)  # (k, 2): age + dt, age
+            eB = e_pose[:, None, :] - nb.velocity_m_s[:, None, :] * tau[:, :, None]
+            distB = np.sqrt(np.add.reduce(eB * eB, axis=2))
+            rB = (0.5 * amax)[:, None] * tau * tau
+            useB &= distB[:, 0] - rB[:, 0] > dist - r1
+            nB = np.count_nonzero(useB)
+            if nB == k:  # disc B for every one
+                e0, dist, r, r1 = eB[:, 1], distB[:, 1], rB[:, 1], rB[:, 0]
+            elif nB:
+                e0 = np.where(useB[:, None], eB[:, 1], e_pose)
+                dist = np.where(useB, distB[:, 1], dist)
+                r = np.where(useB, rB[:, 1], r)
+                r1 = np.where(useB, rB[:, 0], r1)
         inr = dist - r <= R
-        keep = np.flatnonzero(inr)
-        coop = nb.cooperative & ~timed_out
-        if keep.size < inr.size:
+        coop = nb.cooperative & fresh
+        vel = nb.velocity_m_s
+        if np.count_nonzero(inr) < k:
+            keep = np.flatnonzero(inr)
             e0, dist, r, r1, coop, ow = e0[keep], dist[keep], r[keep], r1[keep], coop[keep], \
                 owner[keep]
-            move = None if move is None else move[keep]
+            useB, vel = useB[keep], vel[keep]
             share = share if isinstance(share, float) else share[keep]
         else:
-            ow = owner
+            keep, ow = np.arange(k), owner
         # reciprocal: h_true ≥ (‖e0‖ − r)₊² − d² wherever the neighbour is in its disc;
         # the robust term needs the follower's largest step (unbounded: the worst case)
-        step = own.step_max[ow]
-        recip = coop & ((r == 0.0) | (step < _HUGE))
-        D = d + r
-        b_recip = (2.0 * r * np.minimum(step, _HUGE)
-                   - (share * kappa) * (np.maximum(dist - r, 0.0) ** 2 - d * d))
-        if recip.all():
+        step = _at(own.step_max, ow)
+        if np.count_nonzero(own.step_max < _HUGE) == own.step_max.shape[0]:
+            recip = coop  # every follower's step is bounded: min(step, HUGE) is step
+            b_recip = (2.0 * r * step
+                       - (share * kappa) * (np.maximum(dist - r, 0.0) ** 2 - d * d))
+        else:
+            recip = coop & ((r == 0.0) | (step < _HUGE))
+            b_recip = (2.0 * r * np.minimum(step, _HUGE)
+                       - (share * kappa) * (np.maximum(dist - r, 0.0) ** 2 - d * d))
+        if np.count_nonzero(recip) == recip.shape[0]:
             b = b_recip
         else:
+            D = d + r
             D1 = d + r1
             b_worst = D1 * D1 - D * D - kappa * (dist * dist - D * D)
-            if move is not None:
-                b_worst = b_worst + 2.0 * (e0 * move).sum(axis=1)
+            if nB:  # disc B's centre moves on by v dt
+                move = np.where(useB[:, None], vel * dt, 0.0)
+                b_worst = b_worst + 2.0 * np.add.reduce(e0 * move, axis=1)
             b = np.where(recip, b_recip, b_worst)
     a = _row_a(own, ow, e0, dt)
     if own.drift is not None:
-        b = b - 2.0 * (e0 * own.drift[ow]).sum(axis=1)
+        b = b - 2.0 * np.add.reduce(e0 * _at(own.drift, ow), axis=1)
     return a, b, keep
+
+
+def _next_now(dt: float) -> Arr:
+    """``[dt, 0]``: one period on, and now (cached per ``dt``; not to be written)."""
+    got = _NEXT_NOW_CACHE.get(dt)
+    if got is None:
+        got = _NEXT_NOW_CACHE[dt] = np.array([dt, 0.0])
+        got.flags.writeable = False
+    return got
+
+
+_NEXT_NOW_CACHE: dict[float, Arr] = {}
 
 
 def _min_accel(s: Arr, c: Arr, abar: Arr, kappa: float, dt: float) -> Arr:
@@ -217,12 +276,20 @@ def _min_accel(s: Arr, c: Arr, abar: Arr, kappa: float, dt: float) -> Arr:
     target = (1.0 - kappa) * h
     # still closing at the period's end (closing speed w ≥ 0 then): the largest w with
     # s − ½ (c + w) dt − w² / (2ā) ≥ target, and the acceleration that leaves it
-    q = s - 0.5 * c * dt - target
-    w = abar * (np.sqrt(0.25 * dt * dt + 2.0 * np.maximum(q, 0.0) / abar) - 0.5 * dt)
-    closing = (c - w) / dt
+    cdt = c * dt
+    q = s - 0.5 * cdt - target  # ½ c dt, exactly: a power of two
+    ok = q >= 0.0
+    n_ok = np.count_nonzero(ok)
+    if n_ok:
+        w = abar * (np.sqrt(0.25 * dt * dt + 2.0 * np.maximum(q, 0.0) / abar) - 0.5 * dt)
+        closing: Arr = (c - w) / dt
+        if n_ok == ok.shape[0]:
+            return closing
     # not enough even stopped within the period: the gap alone must reach the target
-    stopped = 2.0 * (target - s + c * dt) / (dt * dt)
-    out: Arr = np.where(q >= 0.0, closing, stopped)
+    stopped: Arr = 2.0 * (target - s + cdt) / (dt * dt)
+    if not n_ok:
+        return stopped
+    out: Arr = np.where(ok, closing, stopped)
     return out
 
 
@@ -237,22 +304,31 @@ def _rows_second(params: SafetyParams, own: Own, owner: Index, e_pose: Arr, nb: 
     d, dt = params.d_safe_m, params.dt_s
     kappa = params.alpha_per_s * dt
     age = nb.age_s
-    if not age.any() and nb.cooperative.all() and (nb.accel_max_m_s2 < _HUGE).all():
+    k = age.shape[0]
+    assert own.brake is not None
+    if (not np.count_nonzero(age) and np.count_nonzero(nb.cooperative) == k
+            and np.count_nonzero(nb.accel_max_m_s2 < _HUGE) == k):
         # every pose fresh, every neighbour filters: the engine's and lockstep's case
-        dist_all = np.sqrt((e_pose * e_pose).sum(axis=1))
-        keep = np.flatnonzero(dist_all <= params.radius_m)
+        dist_all = np.sqrt(np.add.reduce(e_pose * e_pose, axis=1))
+        inr = dist_all <= params.radius_m
         r: Arr | float = 0.0
-        aj, e, dist, ow = nb.accel_max_m_s2[keep], e_pose[keep], dist_all[keep], owner[keep]
-        a_own = np.minimum(np.min(-own.lo[ow], axis=1), np.min(own.hi[ow], axis=1))
+        if np.count_nonzero(inr) == k:
+            keep, aj, e, dist, ow = np.arange(k), nb.accel_max_m_s2, e_pose, dist_all, owner
+            vj = nb.velocity_m_s
+        else:
+            keep = np.flatnonzero(inr)
+            aj, e, dist, ow = nb.accel_max_m_s2[keep], e_pose[keep], dist_all[keep], owner[keep]
+            vj = nb.velocity_m_s[keep]
+        a_own = _at(own.brake, ow)
         abar = a_own + aj
         share = a_own / abar
         coincident = dist <= _TINY
-        ehat = e / np.where(coincident, 1.0, dist)[:, None]
-        c = -(ehat * (own.vel[ow] - nb.velocity_m_s[keep])).sum(axis=1)
+        n_co = np.count_nonzero(coincident)
+        ehat = e / (np.where(coincident, 1.0, dist) if n_co else dist)[:, None]
+        c = -np.add.reduce(ehat * (_at(own.vel, ow) - vj), axis=1)
     else:
         smax = np.minimum(nb.speed_max_m_s, _HUGE)
-        timed_out = age > params.pose_timeout_s
-        recip = nb.cooperative & ~timed_out & (nb.accel_max_m_s2 < _HUGE)
+        recip = nb.cooperative & (age <= params.pose_timeout_s) & (nb.accel_max_m_s2 < _HUGE)
         aj = np.where(recip, nb.accel_max_m_s2, 0.0)
         # reciprocal: the pose propagated by its velocity, inflated by ½ a τ², its velocity
         # known to within a τ; worst case: the last pose, its disc growing at its speed
@@ -260,21 +336,28 @@ def _rows_second(params: SafetyParams, own: Own, owner: Index, e_pose: Arr, nb: 
         centre = np.where(recip[:, None], nb.velocity_m_s * age[:, None], 0.0)
         r_all = np.where(recip, 0.5 * aj * age * age, smax * age)
         e_all = e_pose - centre
-        dist_all = np.sqrt((e_all * e_all).sum(axis=1))
-        keep = np.flatnonzero(dist_all - r_all <= params.radius_m)
-        recip, aj, r, e, dist, ow = (recip[keep], aj[keep], r_all[keep], e_all[keep],
-                                     dist_all[keep], owner[keep])
-        a_own = np.minimum(np.min(-own.lo[ow], axis=1), np.min(own.hi[ow], axis=1))
+        dist_all = np.sqrt(np.add.reduce(e_all * e_all, axis=1))
+        inr = dist_all - r_all <= params.radius_m
+        if np.count_nonzero(inr) == k:
+            keep, r, e, dist, ow, vk, agek, smk = (np.arange(k), r_all, e_all, dist_all, owner,
+                                                   nb.velocity_m_s, age, smax)
+        else:
+            keep = np.flatnonzero(inr)
+            recip, aj, r, e, dist, ow = (recip[keep], aj[keep], r_all[keep], e_all[keep],
+                                         dist_all[keep], owner[keep])
+            vk, agek, smk = nb.velocity_m_s[keep], age[keep], smax[keep]
+        a_own = _at(own.brake, ow)
         abar = a_own + aj
         share = np.where(recip, a_own / abar, 1.0)
         coincident = dist <= _TINY
-        ehat = e / np.where(coincident, 1.0, dist)[:, None]
-        ev = own.vel[ow] - np.where(recip[:, None], nb.velocity_m_s[keep], 0.0)
-        c = -(ehat * ev).sum(axis=1) + aj * age[keep] + np.where(recip, 0.0, smax[keep])
+        n_co = np.count_nonzero(coincident)
+        ehat = e / (np.where(coincident, 1.0, dist) if n_co else dist)[:, None]
+        ev = _at(own.vel, ow) - np.where(recip[:, None], vk, 0.0)
+        c = -np.add.reduce(ehat * ev, axis=1) + aj * agek + np.where(recip, 0.0, smk)
     # held acceleration can dip the gap by ā dt²/2 inside a period: kept as margin
     s = dist - (d + r + 0.5 * abar * dt * dt)
     b = share * _min_accel(s, c, abar, kappa, dt)
-    if coincident.any():  # no direction to go in: never satisfiable, so a brake
+    if n_co:  # no direction to go in: never satisfiable, so a brake
         b = np.where(coincident, np.inf, b)
     return ehat, b, keep
 
@@ -315,12 +398,12 @@ def _fence_rows(params: SafetyParams, own: Own) -> tuple[Arr, Arr, Index]:
         assert fence.center_m is not None
         R = fence.radius_m - margin
         q = pos[:, :2] - np.array(fence.center_m)
-        rho2 = (q * q).sum(axis=1)
+        rho2 = np.add.reduce(q * q, axis=1)
         if params.order == 1:
             # h = R² − ‖q‖² is concave: the step's own −‖Δq‖² is bounded by step_max²
             a_rows.append(-2.0 * np.einsum("pd,pdm->pm", q, gain[:, :2, :]))
             b_rows.append(-kappa * (R * R - rho2) + own.step_max**2
-                          + 2.0 * (q * drift[:, :2]).sum(axis=1))
+                          + 2.0 * np.add.reduce(q * drift[:, :2], axis=1))
         else:
             assert vel is not None
             rho = np.sqrt(rho2)
@@ -328,9 +411,9 @@ def _fence_rows(params: SafetyParams, own: Own) -> tuple[Arr, Arr, Index]:
             qhat = q / safe[:, None]
             vq = vel[:, :2]
             abar = np.full(P, params.brake_accel_m_s2)
-            c = (qhat * vq).sum(axis=1)  # outward speed
+            c = np.add.reduce(qhat * vq, axis=1)  # outward speed
             # moving along the wall curves outward: |v_t|²/ρ more inward acceleration
-            tang = ((vq * vq).sum(axis=1) - c * c) / safe
+            tang = (np.add.reduce(vq * vq, axis=1) - c * c) / safe
             a = np.zeros((P, m))
             a[:, :2] = -qhat
             a_rows.append(a)
@@ -361,7 +444,10 @@ def rows(params: SafetyParams, own: Own, owner: Index, e_pose: Arr, nb: Neighbou
 def _clean(a: Arr, b: Arr) -> tuple[Arr, Arr]:
     """A row that can never hold (b = +inf, NaN, a non-finite ``a``) becomes ``0 ≥ 1`` --
     the follower brakes -- so NaN never reaches the solver."""
-    if np.isfinite(b).all() and np.isfinite(a).all():
+    # a sum of squares is finite only if every term is (or it overflows: then the full
+    # check)
+    af = a.ravel()
+    if math.isfinite(float(b.dot(b)) + float(af.dot(af))):
         return a, b
     never = ~np.isfinite(b) | ~np.isfinite(a).all(axis=1)
     return np.where(never[:, None], 0.0, a), np.where(never, 1.0, b)

@@ -40,7 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agent._safety_qp import least_violation, project, project_one
-from agent._safety_rows import Own, gram_of, own_of, rows
+from agent._safety_rows import Own, _brake_of, gram_of, own_of, rows
 from agent.errors import SafetyError
 
 __all__ = [
@@ -105,6 +105,8 @@ class SafetyParams:
     #: per command width m: the limits as arrays and the norm of the largest command
     _limits: dict[int, tuple[Arr, Arr, float]] = field(default_factory=dict, init=False,
                                                        repr=False, compare=False)
+    _single: dict[int, tuple[Arr, Arr, Arr, Arr | None]] = field(
+        default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         def bad(what: str, found: object) -> SafetyError:
@@ -136,6 +138,22 @@ class SafetyParams:
         if self.fence is not None and self.fence.cylinder and lo is None:
             raise bad("input limits with a cylinder fence (its discrete-time term needs the "
                       "largest step)", None)
+
+    def _one(self, m: int) -> tuple[Arr, Arr, Arr, Arr | None]:
+        """One follower of velocity (or, order 2, acceleration) commands of ``m`` axes:
+        its limits (1, m), its largest step (1,) and, order 2, its braking (1,); cached,
+        not to be written."""
+        got = self._single.get(m)
+        if got is None:
+            lo1, hi1, unorm = self._bounds(m)
+            lo, hi = lo1[None], hi1[None]
+            got = (lo, hi, np.full(1, self.dt_s * unorm),
+                   _brake_of(lo, hi) if self.order == 2 else None)
+            for a in got:
+                if a is not None:
+                    a.flags.writeable = False
+            self._single[m] = got
+        return got
 
     def bounds(self, m: int) -> tuple[Arr, Arr]:
         """(m,) lower and upper input limits (±inf where unbounded); not to be written."""
