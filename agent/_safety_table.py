@@ -8,10 +8,14 @@ import math
 from collections.abc import Iterator
 from typing import Any
 
-from agent._validation import Positive, Table
+from agent._validation import NonNegative, Positive, Table
 from agent.vehicle import VehicleSpec
 
-__all__ = ["SafetySpec", "fit_safety"]
+__all__ = ["RESPONSE_S", "SafetySpec", "fit_safety"]
+
+#: a multirotor autopilot's velocity response to a setpoint, s: ArduCopter 4.7 SITL's
+#: measured 0.15 s dead time and two 0.27 s lags (sim_plant._tracking), rounded up
+RESPONSE_S = 0.7
 
 
 class SafetySpec(Table, frozen=True):
@@ -19,7 +23,11 @@ class SafetySpec(Table, frozen=True):
     scenario (:func:`fit_safety`): ``d_safe_m`` 2 m with vehicles, else
     ``coupling.beta_hat``; ``radius_m`` 5 ``d_safe_m``; ``alpha`` (1/s) 1 / (5 ``dt_s``);
     ``rate_hz`` (poses) 1 / ``dt_s``; ``pose_timeout_s`` 10 poses; ``speed_max_m_s`` (what
-    a stale pose's disc grows at) the vehicles' horizontal limit, else unknown."""
+    a stale pose's disc grows at) the vehicles' horizontal limit, else unknown;
+    ``response_s``: how long a vehicle takes to follow a velocity setpoint (its autopilot's
+    loop and the bridge's latency; the filter then keeps apart the points ``p +
+    response_s · v``, docs/safety.md), with velocity setpoints 0.7 s + ``dt_s`` (ArduCopter's
+    measured response and a period), else 0."""
 
     enabled: bool = True
     d_safe_m: Positive = 0.3
@@ -28,6 +36,7 @@ class SafetySpec(Table, frozen=True):
     rate_hz: Positive = 100.0
     pose_timeout_s: Positive = 0.1
     speed_max_m_s: Positive = math.inf
+    response_s: NonNegative = 0.0
 
     def problems(self, dt_s: float) -> Iterator[str]:
         """What the types cannot say, each as ``safety.KEY: …``."""
@@ -55,6 +64,13 @@ def fit_safety(doc: dict[str, Any]) -> None:
         vmax = vehicle.get("max_velocity_m_s", VehicleSpec.max_velocity_m_s)
         if isinstance(vmax, list | tuple) and all(isinstance(v, num) for v in vmax[:2]):
             safety.setdefault("speed_max_m_s", math.hypot(*vmax[:2]))
+        inputs = vehicle.get("input", ())
+        if (isinstance(inputs, list | tuple) and inputs
+                and all(isinstance(c, str) and c.startswith("v_") for c in inputs)
+                and isinstance(dt, num)):
+            # ArduCopter's velocity response, measured (0.15 s dead time and two 0.27 s
+            # lags: 0.69 s), and one period of the follower's loop
+            safety.setdefault("response_s", RESPONSE_S + dt)
     elif isinstance(beta := coupling.get("beta_hat", 0.3), num):
         safety.setdefault("d_safe_m", beta)
     if isinstance(d := safety.get("d_safe_m"), num):

@@ -55,6 +55,11 @@ class GuardSetup:
     accel_max_m_s2: float
     vel_idx: tuple[int, ...] | None
     command_gain: Arr | None = None
+    #: velocity setpoints: the indices of ``x`` that are the position's velocity and the
+    #: vehicle's response time (``safety.response_s``): the filter keeps apart the points
+    #: ``p + response_s · v`` (docs/safety.md, "Vehicles: the look-ahead")
+    look_idx: tuple[int, ...] | None = None
+    response_s: float = 0.0
 
 
 def guard_setup(sc: Scenario) -> GuardSetup | None:
@@ -65,7 +70,7 @@ def guard_setup(sc: Scenario) -> GuardSetup | None:
     every = max(1, round(1.0 / (s.rate_hz * sc.dt_s)))
     v = sc.vehicle
     order, lo, hi, vmax, fence, vel_idx = 1, None, None, None, None, None
-    accel, command_gain = math.inf, None
+    accel, command_gain, look_idx = math.inf, None, None
     if v is not None:
         axes = [v.state[i] for i in sc.position]
         acc = v.input_kind == "acceleration"
@@ -81,6 +86,8 @@ def guard_setup(sc: Scenario) -> GuardSetup | None:
             # braking is then the zero setpoint
             command_gain = np.array([[sc.dt_s if c == f"v_{a}" else 0.0 for c in v.input]
                                      for a in axes])
+            if all(f"v_{a}" in v.state for a in axes):
+                look_idx = tuple(v.state.index(f"v_{a}") for a in axes)
         g = v.geofence
         if g.shape == "box":
             bounds = {"north": g.north_m, "east": g.east_m}
@@ -92,7 +99,8 @@ def guard_setup(sc: Scenario) -> GuardSetup | None:
                           center_m=g.center_m, radius_m=g.radius_m, margin_m=g.margin_m)
     params = SafetyParams(s.d_safe_m, s.radius_m, s.alpha, s.pose_timeout_s, sc.dt_s,
                           order=order, u_lo=lo, u_hi=hi, v_max_m_s=vmax, fence=fence)
-    return GuardSetup(params, every, s.speed_max_m_s, accel, vel_idx, command_gain)
+    return GuardSetup(params, every, s.speed_max_m_s, accel, vel_idx, command_gain, look_idx,
+                      s.response_s)
 
 
 def _maps(sc: Scenario, f: FollowerSpec) -> tuple[Arr, Arr, Arr, Arr]:
@@ -120,6 +128,10 @@ class Guard:
         #: None: by whole periods (engine, lockstep, model plants)
         self.wall_speed: float | None = None
         self.setpoints = False  # a vehicle's velocity setpoints (fly_vehicle)
+        #: velocity setpoints: how far ahead (s) positions are taken, ``p + look_s · v``
+        self.look_s = 0.0
+        #: a vehicle: when its newest state was measured (wall ns; None: when read)
+        self.measured_ns: int | None = None
 
     def fly_vehicle(self, speed: float) -> None:
         """This follower's plant is a vehicle on the wall clock (at ``speed``): its poses
@@ -138,6 +150,20 @@ class Guard:
             self.setpoints = True
             self.gain = self.setup.command_gain
             self.reach = tuple(gram_of(self.gain[None])[0].ravel().tolist())
+            if self.setup.look_idx is not None:
+                self.look_s = self.setup.response_s
+
+    def measured(self, wall_ns: int | None) -> None:
+        """A vehicle's state, read now, is its telemetry that arrived at ``wall_ns`` (None:
+        not known): its poses are stamped then, and its own position is taken ahead by its
+        age as well (late telemetry on a loaded machine: docs/safety.md)."""
+        self.measured_ns = wall_ns
+
+    def _own_age_s(self) -> float:
+        """How old (scenario s) the vehicle's state is: 0 unless :meth:`measured` said."""
+        if self.measured_ns is None or self.wall_speed is None:
+            return 0.0
+        return max(0, time.time_ns() - self.measured_ns) * self.wall_speed / 1e9
 
     def pose(self, k: int, x: Arr) -> Pose | None:
         """Period ``k``'s pose record (at ``t_k``, before the period's command; on the wall
@@ -146,7 +172,7 @@ class Guard:
             return None
         x = np.asarray(x, dtype=np.float64)
         stamp = (self.epoch_ns + stamp_ns(k, self.sc.dt_s) if self.wall_speed is None
-                 else time.time_ns())
+                 else self.measured_ns if self.measured_ns is not None else time.time_ns())
         vel = (np.einsum("pdn,pn->pd", self.CA[None], x[None])  # the engine's, batch of one
                + np.einsum("pdm,pm->pd", self.CB[None], self.u_held[None]))[0]
         return Pose(self.id, k, stamp, tuple(x[self.pos].tolist()),
@@ -167,8 +193,12 @@ class Guard:
         """A neighbour that left (landed, shut down) is no obstacle."""
         self.poses.pop(agent_id, None)
 
-    def neighbours(self, k: int) -> Neighbours:
-        """The others' poses held at period ``k``, aged by whole periods."""
+    def neighbours(self, k: int, ahead: Arr | None = None) -> Neighbours:
+        """The others' poses held at period ``k``, aged by whole periods. ``ahead`` (d,):
+        this follower's look-ahead ``look · v`` (velocity setpoints): each neighbour is
+        then two rows, where it will be (``p_j + look_s v_j``, against this follower's
+        point ahead) and where it is (``p_j``, against this follower's position: the
+        same row shifted by ``ahead``)."""
         d = len(self.pos)
         known = [self.poses[o] for o in self.others if o in self.poses]
         if not known:
@@ -184,8 +214,15 @@ class Guard:
                          for p in known]).reshape(n, d, d)
         drift = (np.array([p.drift for p in known]).reshape(n, d)
                  if all(len(p.drift) == d for p in known) else None)
-        return Neighbours(np.array([p.position for p in known]),
-                          np.array([p.velocity for p in known]), age,
+        position, velocity = np.array([p.position for p in known]), np.array([p.velocity
+                                                                               for p in known])
+        if ahead is not None:  # where each will be, and where each is
+            position = np.concatenate([position + self.look_s * velocity, position + ahead])
+            velocity, age, gram = (np.concatenate([velocity, velocity]),
+                                   np.concatenate([age, age]), np.concatenate([gram, gram]))
+            drift = None if drift is None else np.concatenate([drift, drift])
+            n *= 2
+        return Neighbours(position, velocity, age,
                           np.full(n, st.speed_max_m_s), np.full(n, st.accel_max_m_s2),
                           np.ones(n, dtype=bool), gram, drift)
 
@@ -199,7 +236,14 @@ class Guard:
             assert st.vel_idx is not None
             out = filter_command(st.params, p, u, self.neighbours(k), velocity=x[list(st.vel_idx)])
         elif self.setpoints:
-            out = filter_command(st.params, p, u, self.neighbours(k), gain=_or_none(self.gain))
+            ahead = None
+            if self.look_s:
+                assert st.look_idx is not None
+                # the position now (the state's age on) and where the setpoints take it
+                ahead = (self.look_s + self._own_age_s()) * x[list(st.look_idx)]
+                p = p + ahead
+            out = filter_command(st.params, p, u, self.neighbours(k, ahead),
+                                 gain=_or_none(self.gain))
         else:
             out = filter_command(st.params, p, u, self.neighbours(k), drift=self._drift(x),
                                  gain=self.gain)

@@ -71,6 +71,8 @@ class VehiclePeriods:
     def __init__(self, period_ns: int, clock: Callable[[], int] = time.time_ns) -> None:
         self.period_ns, self.clock = period_ns, clock
         self.phase_ns = 0
+        #: when the newest position waited for arrived (wall ns; None: none yet)
+        self.arrived_ns: int | None = None
 
     def opens(self, due_ns: int) -> int:
         return due_ns + self.phase_ns - self.period_ns // 2
@@ -86,6 +88,7 @@ class VehiclePeriods:
         arrived = plant.await_fresh(opens, max(0.0, (opens + self.period_ns - self.clock()) / 1e9))
         if arrived is None:
             return False
+        self.arrived_ns = arrived
         p = self.period_ns
         error = max(-p // 2, min(p // 2, arrived - due_ns - self.phase_ns))
         self.phase_ns += error // 4
@@ -202,6 +205,8 @@ def follower_realtime(sc: Scenario, fid: str, gains: Gains, plant: Plant,
         for pose in poses:  # aged by whole periods (agent.guard)
             core.hear_pose(pose)
         x = plant.state()
+        if vehicle is not None and core.guard is not None:  # how old x is (the filter's)
+            core.guard.measured(periods.arrived_ns)
         mine = core.trigger(k, x)
         if mine is not None:
             stats.broadcasts += 1

@@ -11,6 +11,8 @@ from agent.guard import Guard, HostGuard, guard_setup
 from agent.scenario import load_scenario, scenario_from_dict
 from agent.synthesis import synthesise
 from agent.wire import Pose, SafetyAction, Telemetry, decode, encode
+from sim_plant._tracking import tracking_params
+from sim_plant.multirotor import Multirotor, MultirotorParams
 from tests.conftest import PAPER, ROOT
 
 QUAD = ROOT / "scenarios" / "quad-swarm.toml"
@@ -21,6 +23,7 @@ def test_defaults_fit_the_scale() -> None:
     assert (paper.enabled, paper.d_safe_m, paper.alpha, paper.rate_hz) == (True, 0.3, 20.0, 100.0)
     assert (quad.d_safe_m, quad.radius_m, quad.alpha, quad.rate_hz) == (2.0, 10.0, 1.5, 10.0)
     assert quad.speed_max_m_s == pytest.approx(3 * 2 ** 0.5)
+    assert quad.response_s == pytest.approx(0.7 + 0.1) and paper.response_s == 0.0
     assert guard_setup(load_scenario(PAPER, ["safety.enabled=false"])) is None
 
 
@@ -69,8 +72,8 @@ def test_a_silent_neighbour_is_an_inflated_disc_then_the_worst_case_then_a_brake
     While the pose is young F1 may go on; as F2's disc grows (½ a τ² while the pose is
     younger than pose_timeout_s) F1 is held back, then backs off; past the timeout F2 is
     the worst case (its speed limit × age: 4.7 m at 1.1 s, over F1) and F1 brakes (a
-    velocity setpoint: zero), says so, and sends no NaN."""
-    g = _quad_guard(["safety.alpha=2"])
+    velocity setpoint: zero), says so, and sends no NaN. (No look-ahead: the disc alone.)"""
+    g = _quad_guard(["safety.alpha=2", "safety.response_s=0"])
     g.hear(_pose(g, "F2", 0, (0.0, 4.0)))
     x = np.array([0.0, 0.0, 0.0, 1.0])  # north, east, v_north, v_east
     u = np.array([0.0, 1.0])
@@ -90,6 +93,64 @@ def test_a_silent_neighbour_is_an_inflated_disc_then_the_worst_case_then_a_brake
     r = 0.5 * g.setup.accel_max_m_s2 * (0.7 + 0.1) ** 2
     p1 = x[:2] + 0.1 * out
     assert np.linalg.norm(p1 - np.array([0.0, 4.0])) - r >= g.setup.params.d_safe_m
+
+
+def _swap_on_arducopters(overrides: list[str], offset_m: float) -> tuple[float, float]:
+    """F1 and F2 of the quad swarm, 20 m apart, told to swap places at 3 m/s in lanes
+    ``offset_m`` apart, each on the project's multirotor with ArduCopter's
+    fitted velocity response (0.15 s dead time, two 0.27 s lags: sim_plant._tracking),
+    filtered as a vehicle follower's setpoints are; poses a period. Returns the least
+    horizontal distance (sampled every 10 ms) and the larger distance from its goal at
+    the end."""
+    sc = load_scenario(QUAD, overrides)
+    setup = guard_setup(sc)
+    assert setup is not None
+    guards = [Guard(sc, setup, f) for f in ("F1", "F2")]
+    for g in guards:
+        g.use_setpoints()
+    model = tracking_params("arducopter", MultirotorParams())
+    start = [(-10.0, 0.0), (10.0, offset_m)]
+    vehicles = [Multirotor(model, position_ned_m=(n, e, -5.0), ground_down_m=None)
+                for n, e in start]
+    goals = [np.array([10.0, 0.0]), np.array([-10.0, offset_m])]  # parallel lanes
+    least = np.inf
+    for k in range(250):
+        xs = [np.array([*v.state.position_ned_m[:2], *v.state.velocity_ned_m_s[:2]])
+              for v in vehicles]
+        for i, g in enumerate(guards):
+            pose = g.pose(k, xs[i])
+            assert pose is not None
+            guards[1 - i].hear(pose)
+        for i, g in enumerate(guards):
+            to = goals[i] - xs[i][:2]
+            nominal = to / max(np.linalg.norm(to), 1e-9) * min(3.0, float(np.linalg.norm(to)))
+            u, _ = g.filter(k, xs[i], nominal)
+            vehicles[i].command_velocity((float(u[0]), float(u[1]), 0.0))
+        for _ in range(10):
+            for v in vehicles:
+                v.step(sc.dt_s / 10)
+            a, b = (np.array(v.state.position_ned_m[:2]) for v in vehicles)
+            least = min(least, float(np.linalg.norm(a - b)))
+    end = max(float(np.linalg.norm(np.array(v.state.position_ned_m[:2]) - g))
+              for v, g in zip(vehicles, goals, strict=True))
+    return least, end
+
+
+@pytest.mark.parametrize("offset_m", [0.01, 0.3, 1.0, 2.0])
+def test_look_ahead_keeps_lagging_vehicles_apart(offset_m: float) -> None:
+    """Velocity setpoints reach the vehicle late (its autopilot's loop): filtered at the
+    points ``p + response_s · v`` as well as at the positions, two vehicles that swap
+    places head on pass at >= d_safe (2 m) and arrive; filtered as if they tracked the
+    setpoints perfectly (``response_s = 0``), the lag takes them well inside it."""
+    least, end = _swap_on_arducopters([], offset_m)
+    assert least >= 2.0 and end < 0.1
+    blind, _ = _swap_on_arducopters(["safety.response_s=0"], offset_m)
+    assert blind < least
+
+
+def test_look_ahead_without_lag_is_blind_head_on() -> None:
+    least, _ = _swap_on_arducopters(["safety.response_s=0"], 0.01)
+    assert least < 1.0
 
 
 def test_a_neighbour_that_left_is_no_obstacle() -> None:
