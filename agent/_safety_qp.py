@@ -4,10 +4,14 @@ polytope in at most three dimensions (docs/safety.md, "The QP").
     minimise ‖x − u‖²  subject to  A x ≥ b,  lo ≤ x ≤ hi
 
 Solved in two stages, chosen by measurement (bench/bench_safety.py, BENCHMARKS.md):
-``u`` itself when it is feasible -- no barrier in force, the common case, one matrix
-product -- and otherwise DAQP (Arnström, Bemporad & Axehill 2022), a dual active-set
-solver in C, exact for this strictly convex QP: it ends on an active set whose KKT
-conditions hold, every row kept to ``PRIMAL_TOL``. The tests hold it to the enumeration.
+``u`` itself when it is feasible -- no barrier in force, the common case, checked
+elementwise (no BLAS: a batch and one follower get the same bits) -- and otherwise DAQP
+(Arnström, Bemporad & Axehill 2022), a dual active-set solver in C, exact for this
+strictly convex QP: it ends on an active set whose KKT conditions hold, every row kept to
+``PRIMAL_TOL``. The tests hold it to the enumeration. (A closed form for one active row
+-- the projection onto the most violated row, kept when it meets the rest -- was
+measured in front of DAQP: no faster where it hits, 80-90 % of the mixed and stale
+corpora's QPs, and 7 µs slower on the crowded corpus, where it mostly misses.)
 
 :func:`project_enum_one` solves the same QP by enumeration of active sets, independent
 of DAQP, for the tests and the bench: at the optimum the multipliers can be taken on a
@@ -36,9 +40,6 @@ Mask = NDArray[np.bool_]
 RTOL = 1e-9
 #: DAQP's primal feasibility tolerance (its default is 1e-6)
 PRIMAL_TOL = 1e-10
-#: added to a row's squared norm when ranking rows (no division by zero; the rows' norms
-#: are far above it)
-_NN_FLOOR = 1e-200
 #: what DAQP is told for an absent bound
 _BIG = 1e30
 _EYE: dict[int, Arr] = {}
@@ -78,30 +79,6 @@ def _daqp(u: Arr, A: Arr, b: Arr, lo: Arr, hi: Arr) -> Arr | None:
     return out
 
 
-def _one_row(u: Arr, A: Arr, b: Arr, Au: Arr, lo: Arr, hi: Arr) -> Arr | None:
-    """The closed form where it is exact: the projection of ``u`` onto the half-space of
-    the row it violates most (by distance). Every point of the polytope lies in that
-    half-space, so if the projection meets every other row and the bounds, it is the
-    polytope's projection too (a KKT point with that one row active). None: it does not
-    (two or more rows, or a bound, in force; DAQP decides)."""
-    nn = np.add.reduce(A * A, axis=1)
-    v = b - Au
-    # the squared distance to each violated row's half-space, signed (a zero row, which
-    # only ``0 ≥ 1`` has, comes out huge and is refused below)
-    k = int((v * np.abs(v) / (nn + _NN_FLOOR)).argmax())
-    vk, nk = float(v[k]), float(nn[k])
-    if not (vk > 0.0 and nk > 0.0):  # no row violated (a bound is), or 0 ≥ 1: DAQP
-        return None
-    x: Arr = u + A[k] * (vk / nk)
-    Ax = np.add.reduce(A * x, axis=1)
-    Ax[k] = b[k]  # on the row by construction (to rounding)
-    if np.count_nonzero(Ax >= b) == b.shape[0] and all(
-            lo_j <= x_j <= hi_j
-            for x_j, lo_j, hi_j in zip(x.tolist(), lo.tolist(), hi.tolist(), strict=True)):
-        return x
-    return None
-
-
 def _solve(u: Arr, A: Arr, b: Arr, lo: Arr, hi: Arr) -> tuple[Arr, bool, bool]:
     """One follower's QP, both stages (:func:`project_one`)."""
     # elementwise, not a matrix product: a batch and one follower get the same bits
@@ -110,9 +87,7 @@ def _solve(u: Arr, A: Arr, b: Arr, lo: Arr, hi: Arr) -> tuple[Arr, bool, bool]:
             lo_j <= u_j <= hi_j
             for u_j, lo_j, hi_j in zip(u.tolist(), lo.tolist(), hi.tolist(), strict=True)):
         return u, False, True
-    x = _one_row(u, A, b, Au, lo, hi) if b.shape[0] else None
-    if x is None:
-        x = _daqp(u, A, b, lo, hi)
+    x = _daqp(u, A, b, lo, hi)
     return (u, True, False) if x is None else (x, True, True)
 
 

@@ -239,9 +239,10 @@ class Guard:
             ahead = None
             if self.look_s:
                 assert st.look_idx is not None
-                # the position now (the state's age on) and where the setpoints take it
-                ahead = (self.look_s + self._own_age_s()) * x[list(st.look_idx)]
-                p = p + ahead
+                # the position now (the state's age on), and where the setpoints take it
+                v = x[list(st.look_idx)]
+                ahead = self.look_s * v
+                p = p + self._own_age_s() * v + ahead
             out = filter_command(st.params, p, u, self.neighbours(k, ahead),
                                  gain=_or_none(self.gain))
         else:
