@@ -54,6 +54,7 @@ class Own:
     step_max: Arr
     gram: Arr | None  # (P, d, d) Γ Γᵀ; None: ``dt² I`` (velocity commands)
     brake: Arr | None = None
+    bounded: bool = True  # every step_max finite (below HUGE): the input limits bound it
 
 
 def _at(arr: Arr, owner: Index) -> Arr:
@@ -118,8 +119,10 @@ def own_of(params: SafetyParams, pos: Arr, u: Arr, vel: Arr | None, drift: Arr |
         raise SafetyError(f"safety: expected a gain {(P, dim, m)}, found {gain.shape}")
     lo1, hi1, unorm = params._bounds(m)
     vmax = params.v_max_m_s if params.order == 2 else None
+    bounded: bool | None = None
     if P == 1 and gain is None:  # one follower of velocity commands: the cached rows
         lo, hi, step, brake = params._one(m)
+        bounded = bool(step[0] < _HUGE)
     else:
         lo, hi = (lo1[None], hi1[None]) if P == 1 else (np.tile(lo1, (P, 1)),
                                                           np.tile(hi1, (P, 1)))
@@ -136,8 +139,11 @@ def own_of(params: SafetyParams, pos: Arr, u: Arr, vel: Arr | None, drift: Arr |
         brake = _brake_of(lo, hi)
     if drift is not None:
         step = step + np.sqrt(np.add.reduce(drift * drift, axis=1))
+        bounded = None
+    if bounded is None:
+        bounded = bool(np.count_nonzero(step < _HUGE) == P)
     return Own(pos, vel, drift, gain, lo, hi, step, None if gain is None else gram_of(gain),
-               brake)
+               brake, bounded)
 
 
 def _brake_of(lo: Arr, hi: Arr) -> Arr:
@@ -230,7 +236,7 @@ def _rows_first(params: SafetyParams, own: Own, owner: Index, e_pose: Arr, nb: N
         # reciprocal: h_true ≥ (‖e0‖ − r)₊² − d² wherever the neighbour is in its disc;
         # the robust term needs the follower's largest step (unbounded: the worst case)
         step = _at(own.step_max, ow)
-        if np.count_nonzero(own.step_max < _HUGE) == own.step_max.shape[0]:
+        if own.bounded:
             recip = coop  # every follower's step is bounded: min(step, HUGE) is step
             b_recip = (2.0 * r * step
                        - (share * kappa) * (np.maximum(dist - r, 0.0) ** 2 - d * d))
@@ -433,7 +439,7 @@ def rows(params: SafetyParams, own: Own, owner: Index, e_pose: Arr, nb: Neighbou
     owner, and the edges in range."""
     build = _rows_first if params.order == 1 else _rows_second
     a, b, keep = build(params, own, owner, e_pose, nb)
-    ow = owner[keep]
+    ow = owner if keep.shape[0] == owner.shape[0] else owner[keep]  # every edge kept
     if params.fence is not None:
         fa, fb, fo = _fence_rows(params, own)
         a, b, ow = np.concatenate([a, fa]), np.concatenate([b, fb]), np.concatenate([ow, fo])
