@@ -1,7 +1,6 @@
 """The safety filter in runs (docs/safety.md): the paper's scenario kept apart and
-contained through ``corral sim``, two followers swapping places head on. (The quad
-swarm at one altitude through the MAVLink bridge does not hold 2 m reliably on this
-machine -- docs/safety.md -- and is not a test here.)"""
+contained through ``corral sim``, two followers swapping places head on, and the quad
+swarm with every vehicle at one altitude flown through the MAVLink bridge."""
 
 from __future__ import annotations
 
@@ -9,8 +8,10 @@ import json
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 from corral.cli import main
-from tests.conftest import PAPER
+from tests.conftest import PAPER, ROOT
 
 D_SAFE = 0.3  # = the paper's beta_hat
 
@@ -86,3 +87,28 @@ def test_head_on_swap_passes_at_d_safe(tmp_path: Path) -> None:
     assert max(v["final"] for v in s["hull_distance_x"].values()) < 0.05
     off = _sim(tmp_path, "swap-off", path, "safety.enabled=false")
     assert off["min_pairwise_distance"] < 0.05
+
+
+QUAD = ROOT / "scenarios" / "quad-swarm.toml"
+HULL_TOLERANCE_M = 0.5  # test_bridge_swarm's: a vehicle ends inside the hull within this
+
+
+@pytest.mark.slow
+def test_quad_swarm_at_one_altitude_through_the_bridge_keeps_two_metres(tmp_path: Path) -> None:
+    """Issue 15: every vehicle at 5 m (nothing apart but the filter), four processes
+    flying simulated ArduCopters through the bridge at 3x: the closest two stay >= 2 m
+    apart horizontally and every one ends inside the leaders' hull. (The vehicles lag
+    their setpoints; the filter looks ahead by safety.response_s: docs/safety.md.)"""
+    out = tmp_path / "quads"
+    argv = ["swarm", str(QUAD), "--plant", "mavlink-sim", "--speed", "3", "--out", str(out),
+            "--quiet"]
+    for f in ("F1", "F2", "F3", "F4"):
+        argv += ["--set", f"followers.{f}.altitude_m=5"]
+    assert main(argv) == 0
+    s: dict[str, Any] = json.loads((out / "summary.json").read_text())
+    final = {f: v["final"] for f, v in s["hull_distance_x"].items()}
+    print(f"quad swarm at 5 m: min horizontal distance {s['min_pairwise_distance']:.3f} m, "
+          f"hull distance final {final}, braked {s['safety_infeasible']}")
+    assert s["d_safe_m"] == 2.0
+    assert s["min_pairwise_distance"] >= 2.0
+    assert all(d < HULL_TOLERANCE_M for d in final.values()), final
