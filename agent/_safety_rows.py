@@ -102,6 +102,25 @@ def _shares(params: SafetyParams, own: Own, owner: Index, e: Arr, nb: Neighbours
     return out
 
 
+#: a plant's command map is the same every period: its 2-norms and ``Γ Γᵀ`` once per map
+_OF_GAIN: dict[tuple[tuple[int, ...], bytes], tuple[Arr, Arr]] = {}
+
+
+def _of_gain(gain: Arr) -> tuple[Arr, Arr]:
+    """``(‖Γ‖₂ (P,), Γ Γᵀ (P, d, d))`` of ``gain``, computed once per distinct value (the
+    same bits as computing them again; read-only)."""
+    k = (gain.shape, gain.tobytes())
+    hit = _OF_GAIN.get(k)
+    if hit is None:
+        if len(_OF_GAIN) >= 64:
+            _OF_GAIN.clear()
+        norm, gram = np.linalg.norm(gain, ord=2, axis=(1, 2)), gram_of(gain)
+        norm.setflags(write=False)
+        gram.setflags(write=False)
+        hit = _OF_GAIN[k] = (norm, gram)
+    return hit
+
+
 def own_of(params: SafetyParams, pos: Arr, u: Arr, vel: Arr | None, drift: Arr | None,
          gain: Arr | None) -> Own:
     P, dim = pos.shape
@@ -127,7 +146,7 @@ def own_of(params: SafetyParams, pos: Arr, u: Arr, vel: Arr | None, drift: Arr |
         lo, hi = (lo1[None], hi1[None]) if P == 1 else (np.tile(lo1, (P, 1)),
                                                           np.tile(hi1, (P, 1)))
         step = (np.full(P, params.dt_s * unorm) if gain is None
-                else np.linalg.norm(gain, ord=2, axis=(1, 2)) * unorm)
+                else _of_gain(gain)[0] * unorm)
         brake = _brake_of(lo, hi) if params.order == 2 and vmax is None else None
     if vmax is not None:
         assert vel is not None
@@ -142,7 +161,7 @@ def own_of(params: SafetyParams, pos: Arr, u: Arr, vel: Arr | None, drift: Arr |
         bounded = None
     if bounded is None:
         bounded = bool(np.count_nonzero(step < _HUGE) == P)
-    return Own(pos, vel, drift, gain, lo, hi, step, None if gain is None else gram_of(gain),
+    return Own(pos, vel, drift, gain, lo, hi, step, None if gain is None else _of_gain(gain)[1],
                brake, bounded)
 
 
