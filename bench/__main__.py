@@ -14,7 +14,9 @@ on two cores; ``--quick``: about a minute). Sections:
   broadcasts, containment error, settle times, IAE;
 * lockstep -- lockstep swarms as ``corral swarm`` runs them: the paper's 7 agents, 64 and
   1,000 generated ones, in the default layout, one process per agent (the baseline) and
-  two hosts, start-up apart; ``--baseline DIR`` runs earlier code's beside them;
+  two hosts, start-up apart, each with the safety filter (the scenarios' default) and
+  without it (``safety.enabled=false``: the scenarios as issue 13 measured them);
+  ``--baseline DIR`` runs earlier code's beside them;
 * realtime -- the paper scenario as a realtime swarm, default layout and per agent;
 * mavlink -- vehicles through the bridge at 50 Hz (``bench/bench_mavlink.py``);
 * sessions -- recorder throughput, replay and ``--verify`` speed
@@ -159,33 +161,46 @@ def bench_lockstep(quick: bool, baseline: Path | None = None) -> list[dict[str, 
     rows = []
     sim_x = 15.0 / _timed(_recorded_sim, 1 if quick else 3)[0]
     rep = 1 if quick else 3
-    paper = [swarm_run(PAPER) for _ in range(rep)]
-    rows.append(_row("paper, 7 agents, default layout", ">= 50x", paper,
-                     corral_sim_x_realtime=sim_x))
-    rows.append(_row("paper, 7 agents, --hosts per-agent", ">= 8x",
-                     [swarm_run(PAPER, hosts="per-agent") for _ in range(rep)]))
-    rows.append(_row("paper, 7 agents, --hosts 2", "(layouts)", [swarm_run(PAPER, hosts="2")]))
+    # issue 13's targets were set before the safety filter (issue 15) existed: each swarm
+    # also as it was then, without the filter and its poses (OFF), the targets' rows
+    off = ["safety.enabled=false"]
+    rows.append(_row("paper, 7 agents, default layout (safety filter on)", "(with issue 15)",
+                     [swarm_run(PAPER) for _ in range(rep)], corral_sim_x_realtime=sim_x))
+    rows.append(_row("paper, 7 agents, default layout, safety.enabled=false", ">= 50x",
+                     [swarm_run(PAPER, off) for _ in range(rep)]))
+    rows.append(_row("paper, 7 agents, --hosts per-agent (safety filter on)", "(with issue 15)",
+                     [swarm_run(PAPER, hosts="per-agent")]))
+    rows.append(_row("paper, 7 agents, --hosts per-agent, safety.enabled=false", ">= 8x",
+                     [swarm_run(PAPER, off, hosts="per-agent") for _ in range(rep)]))
+    rows.append(_row("paper, 7 agents, --hosts 2, safety.enabled=false", "(layouts)",
+                     [swarm_run(PAPER, off, hosts="2")]))
     if baseline is not None:
         rows.append(_row("paper, 7 agents, baseline code (per agent)", "(baseline)",
                          [swarm_run(PAPER, hosts="per-agent", code=baseline)
                           for _ in range(rep)]))
     with tempfile.TemporaryDirectory() as d:
         g64 = _generated(d, 61, {"duration_s": 1.0 if quick else 3.0})
-        rows.append(_row("generated 64 agents, default layout", ">= 10x; start-up <= 5 s",
-                         [swarm_run(g64) for _ in range(1 if quick else 2)]))
+        rows.append(_row("generated 64 agents, default layout (safety filter on)",
+                         "(with issue 15)", [swarm_run(g64)]))
+        rows.append(_row("generated 64 agents, default layout, safety.enabled=false",
+                         ">= 10x; start-up <= 5 s",
+                         [swarm_run(g64, off) for _ in range(1 if quick else 2)]))
         if not quick:
-            rows.append(_row("generated 64 agents, --hosts 2", "(layouts)",
-                             [swarm_run(g64, hosts="2")]))
-            rows.append(_row("generated 64 agents, --hosts per-agent", "(baseline)",
-                             [swarm_run(g64, hosts="per-agent")]))
+            rows.append(_row("generated 64 agents, --hosts 2, safety.enabled=false",
+                             "(layouts)", [swarm_run(g64, off, hosts="2")]))
+            rows.append(_row("generated 64 agents, --hosts per-agent, safety.enabled=false",
+                             "(baseline layout)", [swarm_run(g64, off, hosts="per-agent")]))
             if baseline is not None:
                 rows.append(_row("generated 64 agents, baseline code (per agent)", "(baseline)",
                                  [swarm_run(g64, hosts="per-agent", code=baseline)]))
         g1000 = _generated(d, 997, {"duration_s": 0.5 if quick else 2.0})
-        rows.append(_row("generated 1,000 agents, default layout", ">= 0.5x", [swarm_run(g1000)]))
+        rows.append(_row("generated 1,000 agents, default layout (safety filter on)",
+                         "(with issue 15)", [swarm_run(g1000)]))
+        rows.append(_row("generated 1,000 agents, default layout, safety.enabled=false",
+                         ">= 0.5x", [swarm_run(g1000, off)]))
         if not quick:
-            rows.append(_row("generated 1,000 agents, --hosts 2", "(layouts)",
-                             [swarm_run(g1000, hosts="2")]))
+            rows.append(_row("generated 1,000 agents, --hosts 2, safety.enabled=false",
+                             "(layouts)", [swarm_run(g1000, off, hosts="2")]))
     return rows
 
 
