@@ -1,4 +1,4 @@
-"""What the wire records and the scenario file's tables share: the id type, the
+"""What the wire records and the scenario file's tables share: the id types, the
 building blocks of a table (:class:`Table`, :func:`one_of`, :func:`says` and :func:`said`
 for what a type cannot say), and msgspec's :class:`msgspec.ValidationError` said as one
 line, ``dotted.path: expected …, found …``.
@@ -14,6 +14,7 @@ from __future__ import annotations
 import functools
 import re
 import reprlib
+import typing
 from collections.abc import Callable
 from typing import Annotated, Any, Final
 
@@ -23,8 +24,14 @@ from msgspec import Meta
 #: an agent id, or swarm name; (?!\n): Python's $ matches before a final newline, ECMA's not
 ID_PATTERN: Final = r"^[A-Za-z][A-Za-z0-9_\-]{0,63}$(?!\n)"
 ID_TEXT: Final = "an id (a letter, then letters, digits, _ or -)"
-Id = Annotated[str, Meta(pattern=ID_PATTERN)]
+Id = Annotated[str, Meta(pattern=ID_PATTERN)]  # a scenario table's: msgspec matches it
+#: a wire record's: the same JSON Schema (``type`` given too, for the same key order), but
+#: matched by the decoder through :func:`bad_id` -- msgspec would run Python's ``re`` on
+#: every id and every key of ``weights`` of every record, most of a telemetry's decode
+WireId = Annotated[str, Meta(extra_json_schema={"type": "string", "pattern": ID_PATTERN})]
 _ID_RE: Final = re.compile(ID_PATTERN)
+_MATCHED: Final[set[str]] = set()  # ids that matched ID_PATTERN: a swarm's, matched once each
+_MAX_MATCHED: Final = 1 << 16
 Positive = Annotated[float, Meta(gt=0)]
 NonNegative = Annotated[float, Meta(ge=0)]
 Pair = tuple[float, float]
@@ -117,8 +124,45 @@ def _failing(doc: Any, mapping: Any, check: Callable[[Any], object], at: str) ->
     return msgspec.UNSET
 
 
+def is_id(value: str) -> bool:
+    """Whether ``value`` matches :data:`ID_PATTERN`; one that does is remembered (up to
+    65,536; then they are forgotten and matched again), so the next look is a set's."""
+    if value in _MATCHED:
+        return True
+    if not _ID_RE.match(value):
+        return False
+    if len(_MATCHED) >= _MAX_MATCHED:
+        _MATCHED.clear()
+    _MATCHED.add(value)
+    return True
+
+
 def checked_id(value: str, field: str, error: type[Exception]) -> str:
     """``value`` if it is an id, else ``error`` naming ``field``."""
-    if not _ID_RE.match(value):
+    if not is_id(value):
         raise error(f"{field}: expected an agent id, found {value!r}")
     return value
+
+
+def id_fields(cls: type) -> tuple[tuple[str, bool], ...]:
+    """``(field, keyed)`` for each field of struct ``cls`` that is a :data:`WireId`
+    (``keyed`` False) or a mapping whose keys are (True), for :func:`bad_id`."""
+    return tuple((f.name, typing.get_origin(f.type) is dict)
+                 for f in msgspec.structs.fields(cls)
+                 if WireId in (f.type, *typing.get_args(f.type)[:1]))
+
+
+def bad_id(rec: object, fields: tuple[tuple[str, bool], ...]) -> str | None:
+    """What :func:`explain` would say of the first of ``rec``'s id ``fields``
+    (:func:`id_fields`) that is not an id (``agent_id: expected an id …, found …``,
+    ``weights key 'x': …``), or None if each is one."""
+    for name, keyed in fields:
+        value = getattr(rec, name)
+        if keyed:
+            if not _MATCHED.issuperset(value):
+                for k in value:
+                    if not is_id(k):
+                        return f"{name} key {k!r}: expected {ID_TEXT}, found {reprlib.repr(k)}"
+        elif value not in _MATCHED and not is_id(value):
+            return f"{name}: expected {ID_TEXT}, found {reprlib.repr(value)}"
+    return None

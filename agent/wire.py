@@ -22,7 +22,7 @@ from typing import Annotated, Any, ClassVar, Final, Literal, get_args
 import msgspec
 from msgspec import Meta
 
-from agent._validation import ID_PATTERN, Id, checked_id, explain, said, says
+from agent._validation import ID_PATTERN, WireId, bad_id, checked_id, explain, id_fields, said, says
 from agent.errors import WireError
 from agent.vehicle import LIFECYCLE_STATES, LifecycleState
 
@@ -77,7 +77,7 @@ class _Version0(msgspec.Struct, frozen=True, tag_field="schema", tag=0):
 
 class Beacon(_Record, frozen=True):
     """A follower's broadcast of its observer state ``eta`` (event-triggered)."""
-    agent_id: Id
+    agent_id: WireId
     seq: Count
     tick: Count
     stamp_ns: Count
@@ -88,7 +88,7 @@ class Beacon(_Record, frozen=True):
 
 class LeaderState(_Record, frozen=True):
     """A leader's exosystem state ``v`` at ``stamp_ns`` (published every tick)."""
-    agent_id: Id
+    agent_id: WireId
     seq: Count
     tick: Count
     stamp_ns: Count
@@ -102,14 +102,14 @@ class Telemetry(_Record, frozen=True):
     ``seq``: its newest beacon when sent -- lockstep sends a period's telemetry after the
     next period's trigger check, so it names the beacon used in period ``tick + 1`` (0: not
     given, as in sessions recorded before)."""
-    agent_id: Id
+    agent_id: WireId
     tick: Count
     stamp_ns: Count
     x: XVec
     u: UVec
     eta: EtaVec
     graph: Text64
-    weights: dict[Id, Annotated[float, Meta(ge=0.0)]]
+    weights: dict[WireId, Annotated[float, Meta(ge=0.0)]]
     deadline_misses: Count = 0
     seq: Count = 0
 
@@ -149,7 +149,7 @@ class ClockTick(_Record, frozen=True):
     tick: Count
     stamp_ns: Count
     phase: ClockPhase
-    seqs: dict[Id, Count] = {}
+    seqs: dict[WireId, Count] = {}
 
 
 class Ack(_Record, frozen=True):
@@ -157,7 +157,7 @@ class Ack(_Record, frozen=True):
     (restarted in a run in progress: it runs from period ``tick``), ``done`` (``tick``
     periods run; ``seq``: its newest broadcast). Misses: loop overruns. ``trigger``: the
     lockstep word before agent hosts, read in old sessions."""
-    agent_id: Id
+    agent_id: WireId
     tick: Count
     seq: Count
     phase: AckPhase
@@ -167,7 +167,7 @@ class Ack(_Record, frozen=True):
 
 class Presence(_Record, frozen=True):
     """An agent's liveliness token appeared or went (``alive/<id>``), seen at ``stamp_ns``."""
-    agent_id: Id
+    agent_id: WireId
     alive: bool
     stamp_ns: Count
 
@@ -175,7 +175,7 @@ class Presence(_Record, frozen=True):
 class VehicleState(_Record, frozen=True):
     """A MAVLink follower's vehicle as its bridge last heard it (swarm NED frame; yaw from
     north; battery < 0, -1 %: unknown; link quality: frames received; uid: hex, or "")."""
-    agent_id: Id
+    agent_id: WireId
     stamp_ns: Count
     sysid: Annotated[int, Meta(ge=0, le=255)]
     autopilot: Annotated[str, Meta(max_length=32)]
@@ -194,7 +194,7 @@ class VehicleState(_Record, frozen=True):
 
 class LifecycleChange(_Record, frozen=True):
     """A vehicle follower moved from ``previous`` to ``state``."""
-    agent_id: Id
+    agent_id: WireId
     stamp_ns: Count
     state: LifecycleState
     previous: LifecycleState
@@ -205,7 +205,7 @@ class VehicleEvent(_Record, frozen=True):
     """What a vehicle follower's bridge did or saw (geofence stop, failsafe, operator
     command, warning, the autopilot's STATUSTEXT), or ``exit``: an agent's process left
     the run, and why (from ``corral swarm``)."""
-    agent_id: Id
+    agent_id: WireId
     stamp_ns: Count
     event: EventKind
     detail: Annotated[str, Meta(max_length=200)]
@@ -215,7 +215,7 @@ class Command(_Record, frozen=True):
     """An operator's ``land``, ``hold`` (stop and keep holding), ``kill`` (disarm at
     once, even in the air) or ``resume`` (a held follower back to engaged) for follower
     ``agent_id``."""
-    agent_id: Id
+    agent_id: WireId
     stamp_ns: Count
     action: Action
     source: Text64 = "operator"
@@ -231,6 +231,7 @@ for _kind, _type in _TYPES.items():
     _type.kind = _kind
 _DECODERS: Final = {k: msgspec.json.Decoder(t | _Version0) for k, t in _TYPES.items()}
 _SIZED: Final = {t: said(t, "dim") for t in _TYPES.values()}  # field -> its length in Dims
+_IDS: Final = {t: id_fields(t) for t in _TYPES.values()}
 #: schema name in MCAP -> record kind (``corral.Lifecycle``: LifecycleChange's first name)
 KIND_OF_SCHEMA: Final = {"corral.Lifecycle" if t is LifecycleChange else f"corral.{t.__name__}": k
                          for k, t in _TYPES.items()}
@@ -276,6 +277,8 @@ def decode(kind: str, payload: bytes, dims: Dims | None = None) -> Record:
         raise WireError(f"not valid JSON: {exc}") from None
     if isinstance(rec, _Version0):
         raise WireError(f"schema version 0, expected {SCHEMA_VERSION}")
+    if (bad := bad_id(rec, _IDS[type(rec)])) is not None:
+        raise WireError(bad)
     for name, dim in _SIZED[type(rec)].items() if dims is not None else ():
         want, found = getattr(dims, dim), len(getattr(rec, name))
         if want is not None and found != want:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import struct
 from typing import Any
 
@@ -376,6 +377,35 @@ def test_error_says_what_was_expected_and_found(kind: str, rec: Record, field: s
     with pytest.raises(WireError) as err:
         decode(kind, raw(obj))
     assert str(err.value) == message
+
+
+@given(st.text(max_size=70))
+def test_an_id_is_what_the_pattern_matches_seen_before_or_not(text: str) -> None:
+    """The decoder matches ids through a set of those already matched: the same verdict
+    as the pattern's, the first time and the next."""
+    obj = json.loads(encode(Telemetry("F1", 0, 0, (), (), (), "g", {"F1": 1.0})))
+    matches = re.match(wire.ID_PATTERN, text) is not None
+    for _ in range(2):
+        for field, value in (("agent_id", text), ("weights", {"L1": 1.0, text: 0.5})):
+            try:
+                decode("telemetry", raw({**obj, field: value}))
+            except WireError as exc:
+                assert not matches
+                where = "agent_id" if field == "agent_id" else f"weights key {text!r}"
+                assert str(exc).startswith(f"{where}: expected an id (a letter, then")
+            else:
+                assert matches
+
+
+def test_json_schema_gives_the_id_pattern() -> None:
+    """Ids are matched by the decoder, not by msgspec: the schema says the pattern still."""
+    for kind in KINDS:
+        props = wire.json_schema(kind)["properties"]
+        if "agent_id" in props:
+            assert props["agent_id"] == {"type": "string", "pattern": wire.ID_PATTERN}, kind
+    for kind, field in (("telemetry", "weights"), ("clock", "seqs")):
+        keys = wire.json_schema(kind)["properties"][field]["propertyNames"]
+        assert keys == {"pattern": wire.ID_PATTERN}
 
 
 @pytest.mark.parametrize(("field", "value"), [
