@@ -190,11 +190,16 @@ class ZenohBus:
 
     def subscribe(self, key_expr: str, on_message: OnMessage) -> Subscription:
         validate_key_expr(key_expr)
-        deliver = self._guard.wrap(on_message, "message")
+        raised, put = self._guard.raised, zenoh.SampleKind.PUT
 
         def on_sample(sample: zenoh.Sample) -> None:
-            if sample.kind == zenoh.SampleKind.PUT:
-                deliver(str(sample.key_expr), sample.payload.to_bytes())
+            # the guard inline, not wrapped: a Python call less for each message
+            if sample.kind == put:
+                k = str(sample.key_expr)
+                try:
+                    on_message(k, sample.payload.to_bytes())
+                except Exception:
+                    raised("message", k)
 
         with self._lock:
             self._check_open()

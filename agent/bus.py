@@ -198,15 +198,20 @@ class _Guard:
             try:
                 fn(key, value)
             except Exception:
-                with self._lock:
-                    self.count += 1
-                    n = self.count
-                if n <= self._TRACEBACKS:
-                    _log.exception("%s callback raised on %r", what, key)
-                elif n % 1000 == 0:
-                    _log.error("%s callbacks have raised %d times", what, n)
+                self.raised(what, key)
 
         return guarded
+
+    def raised(self, what: str, key: str) -> None:
+        """Count and log the exception being handled, raised by a ``what`` callback on
+        ``key`` (for a caller that calls the callback inside its own ``try``)."""
+        with self._lock:
+            self.count += 1
+            n = self.count
+        if n <= self._TRACEBACKS:
+            _log.exception("%s callback raised on %r", what, key)
+        elif n % 1000 == 0:
+            _log.error("%s callbacks have raised %d times", what, n)
 
 
 # ------------------------------------------------------------- key expressions

@@ -230,7 +230,7 @@ _TYPES: Final[dict[str, type[Record]]] = {  # kind (as in its key) -> type, and 
 for _kind, _type in _TYPES.items():
     _type.kind = _kind
 _DECODERS: Final = {k: msgspec.json.Decoder(t | _Version0) for k, t in _TYPES.items()}
-_SIZED: Final = {t: said(t, "dim") for t in _TYPES.values()}  # field -> its length in Dims
+_SIZED: Final = {t: tuple(said(t, "dim").items()) for t in _TYPES.values()}  # field, Dims
 _IDS: Final = {t: id_fields(t) for t in _TYPES.values()}
 #: schema name in MCAP -> record kind (``corral.Lifecycle``: LifecycleChange's first name)
 KIND_OF_SCHEMA: Final = {"corral.Lifecycle" if t is LifecycleChange else f"corral.{t.__name__}": k
@@ -279,10 +279,9 @@ def decode(kind: str, payload: bytes, dims: Dims | None = None) -> Record:
         raise WireError(f"schema version 0, expected {SCHEMA_VERSION}")
     if (bad := bad_id(rec, _IDS[type(rec)])) is not None:
         raise WireError(bad)
-    for name, dim in _SIZED[type(rec)].items() if dims is not None else ():
-        want, found = getattr(dims, dim), len(getattr(rec, name))
-        if want is not None and found != want:
-            raise WireError(f"{name}: expected {want} entries, found {found}")
+    for name, dim in _SIZED[type(rec)] if dims is not None else ():
+        if (want := getattr(dims, dim)) is not None and (n := len(getattr(rec, name))) != want:
+            raise WireError(f"{name}: expected {want} entries, found {n}")
     return rec
 
 

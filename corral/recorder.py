@@ -62,6 +62,7 @@ def run_recorder(bus: Bus, path: Path, meta: SessionMeta, last_tick: int,
     failed: list[SessionError] = []  # what a callback could not write
     own_ack = key(swarm, "ack", RECORDER_ID)
     with SessionWriter(path, metadata=meta) as writer:
+        write = writer.write
 
         def on_message(k: str, payload: bytes) -> None:
             """Validate and write one message (bus callback thread)."""
@@ -75,22 +76,24 @@ def run_recorder(bus: Bus, path: Path, meta: SessionMeta, last_tick: int,
                     stats.rejected += 1
                     stats.last_rejection = f"{k}: {exc}"
                 return
+            stamp = rec.stamp_ns
             with lock:
                 if not is_open:
                     return
                 try:
-                    writer.write(k, kind, rec.stamp_ns, payload)
+                    write(k, kind, stamp, payload)
                 except SessionError as exc:  # the loop raises it
                     failed.append(exc)
                     woken.set()
                     return
                 stats.written += 1
-                if rec.stamp_ns > last_stamp:
-                    last_stamp = rec.stamp_ns
-                if kind == "telemetry" and rec.tick >= last_tick:  # type: ignore[union-attr]
-                    pending.discard(rec.agent_id)  # type: ignore[union-attr]
-                    if not pending:
-                        woken.set()
+                if stamp > last_stamp:
+                    last_stamp = stamp
+                if kind == "telemetry":
+                    if rec.tick >= last_tick:  # type: ignore[union-attr]
+                        pending.discard(rec.agent_id)  # type: ignore[union-attr]
+                        if not pending:
+                            woken.set()
                 elif kind == "clock":
                     clock_heard = True
                     if isinstance(rec, ClockTick) and rec.phase == "stop" and stopped_at is None:

@@ -168,11 +168,11 @@ class _State(enum.Enum):
 
 
 class SessionWriter:
-    """Writes one session file through foxglove-sdk's MCAP writer (Rust: about 2 µs of
+    """Writes one session file through foxglove-sdk's MCAP writer (Rust: about 1 µs of
     CPU a message, against 5 for the ``mcap`` package's); a context manager, and leaving
     it finishes the file (summary section and indexes), even on an exception.
 
-    Chunks are zstd-compressed and buffered whole in memory (``disable_seeking``), so
+    Chunks are lz4-compressed and buffered whole in memory (``disable_seeking``), so
     the file on disk is always a run of whole records: a process killed at any moment
     leaves every chunk it flushed readable by :class:`corral.scan.RawScan`. Each message
     is stored with ``log_time`` = ``publish_time`` = ``stamp_ns`` and a per-channel
@@ -202,8 +202,10 @@ class SessionWriter:
         entries = metadata.to_metadata()
         # a context of its own: the channels of this file only, none of the process's
         self._context = foxglove.Context()
-        options = MCAPWriteOptions(compression=MCAPCompression.Zstd, chunk_size=chunk_size,
-                                   disable_seeking=True, compression_threads=0)
+        # lz4: 0.45 us a message of the writing thread, against 0.9 for zstd (files 1.6x
+        # larger; section 8 of BENCHMARKS.md)
+        options = MCAPWriteOptions(compression=MCAPCompression.Lz4, chunk_size=chunk_size,
+                                   disable_seeking=True)
         try:
             self._writer = foxglove.open_mcap(self.path, allow_overwrite=True,
                                               context=self._context, writer_options=options)
@@ -219,7 +221,7 @@ class SessionWriter:
             raise SessionError(f"{self.path}: cannot write session header: {exc}") from None
         self._schemas: dict[str, foxglove.Schema] = {}
         self._channels: dict[str, tuple[BaseChannel, str]] = {}
-        self._last_flush = monotonic()
+        self._flush_at = monotonic() + flush_interval_s
         self._state = _State.OPEN
         self.n_written = 0
 
@@ -252,14 +254,14 @@ class SessionWriter:
 
     def write(self, topic: str, kind: str, stamp_ns: int, payload: bytes) -> None:
         """Append already-encoded record bytes of ``kind`` on ``topic`` at ``stamp_ns``."""
-        if self._state is not _State.OPEN:
-            raise SessionError(f"{self.path}: session writer is closed")
-        known = self._channels.get(topic)
-        channel = known[0] if known is not None and known[1] == kind else self._channel(topic,
-                                                                                         kind)
-        channel.log(payload, stamp_ns)
+        known = self._channels.get(topic)  # none once closed
+        if known is None or known[1] != kind:
+            if self._state is not _State.OPEN:
+                raise SessionError(f"{self.path}: session writer is closed")
+            known = (self._channel(topic, kind), kind)
+        known[0].log(payload, stamp_ns)
         self.n_written += 1
-        if self._monotonic() - self._last_flush >= self._flush_interval_s:
+        if self._monotonic() >= self._flush_at:
             self.flush()
 
     def write_record(self, swarm: str, rec: wire.Record, agent_id: str | None = None) -> None:
@@ -278,13 +280,14 @@ class SessionWriter:
             self._writer.flush()
         except _WRITE_ERRORS as exc:
             raise SessionError(f"{self.path}: cannot flush session file: {exc}") from None
-        self._last_flush = self._monotonic()
+        self._flush_at = self._monotonic() + self._flush_interval_s
 
     def close(self) -> None:
         """Finish and close the file. Closing twice is a no-op."""
         if self._state is _State.CLOSED:
             return
         self._state = _State.CLOSED
+        self._channels.clear()
         try:
             self._writer.close()
         except _WRITE_ERRORS as exc:
