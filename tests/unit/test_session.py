@@ -116,10 +116,12 @@ def test_topic_kind_mismatch_is_an_error(tmp_path: Path) -> None:
 
 def test_write_after_close_is_an_error(tmp_path: Path) -> None:
     out = SessionWriter(tmp_path / "c.mcap", metadata=META)
+    out.write_record("s1", RECORDS[0])  # on a channel known before the close, and not
     out.close()
     out.close()
-    with pytest.raises(SessionError, match="closed"):
-        out.write_record("s1", RECORDS[0])
+    for rec in RECORDS[:2]:
+        with pytest.raises(SessionError, match="closed"):
+            out.write_record("s1", rec)
 
 
 @pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full")
