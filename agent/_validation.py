@@ -26,7 +26,7 @@ ID_PATTERN: Final = r"^[A-Za-z][A-Za-z0-9_\-]{0,63}$(?!\n)"
 ID_TEXT: Final = "an id (a letter, then letters, digits, _ or -)"
 Id = Annotated[str, Meta(pattern=ID_PATTERN)]  # a scenario table's: msgspec matches it
 #: a wire record's: the same JSON Schema (``type`` given too, for the same key order), but
-#: matched by the decoder through :func:`bad_id` -- msgspec would run Python's ``re`` on
+#: matched by the decoder through :func:`check_ids` -- msgspec would run Python's ``re`` on
 #: every id and every key of ``weights`` of every record, most of a telemetry's decode
 WireId = Annotated[str, Meta(extra_json_schema={"type": "string", "pattern": ID_PATTERN})]
 _ID_RE: Final = re.compile(ID_PATTERN)
@@ -144,25 +144,26 @@ def checked_id(value: str, field: str, error: type[Exception]) -> str:
     return value
 
 
+@functools.cache
 def id_fields(cls: type) -> tuple[tuple[str, bool], ...]:
     """``(field, keyed)`` for each field of struct ``cls`` that is a :data:`WireId`
-    (``keyed`` False) or a mapping whose keys are (True), for :func:`bad_id`."""
+    (``keyed`` False) or a mapping whose keys are (True)."""
     return tuple((f.name, typing.get_origin(f.type) is dict)
                  for f in msgspec.structs.fields(cls)
                  if WireId in (f.type, *typing.get_args(f.type)[:1]))
 
 
-def bad_id(rec: object, fields: tuple[tuple[str, bool], ...]) -> str | None:
-    """What :func:`explain` would say of the first of ``rec``'s id ``fields``
+def check_ids(rec: msgspec.Struct, error: type[Exception]) -> None:
+    """``error`` saying what :func:`explain` would of the first of ``rec``'s ids
     (:func:`id_fields`) that is not an id (``agent_id: expected an id …, found …``,
-    ``weights key 'x': …``), or None if each is one."""
-    for name, keyed in fields:
+    ``weights key 'x': …``); nothing if each is one."""
+    for name, keyed in id_fields(type(rec)):
         value = getattr(rec, name)
         if keyed:
             if not _MATCHED.issuperset(value):
                 for k in value:
                     if not is_id(k):
-                        return f"{name} key {k!r}: expected {ID_TEXT}, found {reprlib.repr(k)}"
+                        raise error(f"{name} key {k!r}: expected {ID_TEXT}, found "
+                                    f"{reprlib.repr(k)}")
         elif value not in _MATCHED and not is_id(value):
-            return f"{name}: expected {ID_TEXT}, found {reprlib.repr(value)}"
-    return None
+            raise error(f"{name}: expected {ID_TEXT}, found {reprlib.repr(value)}")

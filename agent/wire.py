@@ -22,7 +22,7 @@ from typing import Annotated, Any, ClassVar, Final, Literal, get_args
 import msgspec
 from msgspec import Meta
 
-from agent._validation import ID_PATTERN, WireId, bad_id, checked_id, explain, id_fields, said, says
+from agent._validation import ID_PATTERN, WireId, check_ids, checked_id, explain, said, says
 from agent.errors import WireError
 from agent.vehicle import LIFECYCLE_STATES, LifecycleState
 
@@ -116,7 +116,7 @@ class Telemetry(_Record, frozen=True):
 
 class Pose(_Record, frozen=True):
     """A follower's position, velocity, reach and drift in period ``tick`` (docs/safety.md)."""
-    agent_id: Id
+    agent_id: WireId
     tick: Count
     stamp_ns: Count
     position: PosVec
@@ -127,7 +127,7 @@ class Pose(_Record, frozen=True):
 
 class SafetyAction(_Record, frozen=True):
     """The safety filter changed ``u_nominal`` in period ``tick`` (``braked``: nothing was safe)."""
-    agent_id: Id
+    agent_id: WireId
     tick: Count
     stamp_ns: Count
     u_nominal: UVec
@@ -231,7 +231,6 @@ for _kind, _type in _TYPES.items():
     _type.kind = _kind
 _DECODERS: Final = {k: msgspec.json.Decoder(t | _Version0) for k, t in _TYPES.items()}
 _SIZED: Final = {t: tuple(said(t, "dim").items()) for t in _TYPES.values()}  # field, Dims
-_IDS: Final = {t: id_fields(t) for t in _TYPES.values()}
 #: schema name in MCAP -> record kind (``corral.Lifecycle``: LifecycleChange's first name)
 KIND_OF_SCHEMA: Final = {"corral.Lifecycle" if t is LifecycleChange else f"corral.{t.__name__}": k
                          for k, t in _TYPES.items()}
@@ -277,8 +276,7 @@ def decode(kind: str, payload: bytes, dims: Dims | None = None) -> Record:
         raise WireError(f"not valid JSON: {exc}") from None
     if isinstance(rec, _Version0):
         raise WireError(f"schema version 0, expected {SCHEMA_VERSION}")
-    if (bad := bad_id(rec, _IDS[type(rec)])) is not None:
-        raise WireError(bad)
+    check_ids(rec, WireError)
     for name, dim in _SIZED[type(rec)] if dims is not None else ():
         if (want := getattr(dims, dim)) is not None and (n := len(getattr(rec, name))) != want:
             raise WireError(f"{name}: expected {want} entries, found {n}")
