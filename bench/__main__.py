@@ -130,13 +130,16 @@ def _recorded_sim() -> None:
         Engine(sc, synthesise(sc)).run(sink=w.write)
 
 
-def _generated(d: str, followers: int, overrides: dict[str, Any]) -> Path:
+def _generated(d: str, followers: int, overrides: dict[str, Any],
+               without: tuple[str, ...] = ()) -> Path:
     """A generated scenario (3 leaders and ``followers``) written where ``corral swarm``
-    reads it, as ``python -m agent.generate`` writes one."""
+    reads it, as ``python -m agent.generate`` writes one; ``without``: tables left out
+    (for a baseline's code, which does not know them)."""
     from agent.generate import generated_scenario, to_toml
 
-    path = Path(d) / f"gen{followers + 3}.toml"
-    path.write_text(to_toml(dict(generated_scenario(followers, overrides=overrides).resolved)))
+    table = dict(generated_scenario(followers, overrides=overrides).resolved)
+    path = Path(d) / f"gen{followers + 3}{'-without-' + '-'.join(without) if without else ''}.toml"
+    path.write_text(to_toml({k: v for k, v in table.items() if k not in without}))
     return path
 
 
@@ -191,8 +194,9 @@ def bench_lockstep(quick: bool, baseline: Path | None = None) -> list[dict[str, 
             rows.append(_row("generated 64 agents, --hosts per-agent, safety.enabled=false",
                              "(baseline layout)", [swarm_run(g64, off, hosts="per-agent")]))
             if baseline is not None:
+                g64_then = _generated(d, 61, {"duration_s": 3.0}, without=("safety",))
                 rows.append(_row("generated 64 agents, baseline code (per agent)", "(baseline)",
-                                 [swarm_run(g64, hosts="per-agent", code=baseline)]))
+                                 [swarm_run(g64_then, hosts="per-agent", code=baseline)]))
         g1000 = _generated(d, 997, {"duration_s": 0.5 if quick else 2.0})
         rows.append(_row("generated 1,000 agents, default layout (safety filter on)",
                          "(with issue 15)", [swarm_run(g1000)]))
