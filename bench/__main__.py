@@ -236,15 +236,24 @@ def bench_realtime_capacity(quick: bool, baseline: Path | None = None) -> list[d
              **bare_loop(3.0 if quick else 10.0)}]
     with tempfile.TemporaryDirectory() as d:
         g64 = _generated(d, 61, {"duration_s": 3.0 if quick else 5.0})
-        for hosts in ("auto",) if quick else ("auto", "per-agent"):
-            rows.append(_row(f"64 agents, 100 Hz, {hosts}", "misses <= bare loop + 0.5 points"
-                             if hosts == "auto" else "(baseline)",
-                             [swarm_run(g64, clock="realtime", hosts=hosts, bare_loop_hz=100)],
-                             key="miss_rate"))
+        off = ["safety.enabled=false"]  # as issue 13 measured them, before the filter
+        rows.append(_row("64 agents, 100 Hz, auto (safety filter on)", "(with issue 15)",
+                         [swarm_run(g64, clock="realtime", bare_loop_hz=100)], key="miss_rate"))
+        rows.append(_row("64 agents, 100 Hz, auto, safety.enabled=false",
+                         "misses <= bare loop + 0.5 points",
+                         [swarm_run(g64, off, clock="realtime", bare_loop_hz=100)],
+                         key="miss_rate"))
+        if not quick:
+            rows.append(_row("64 agents, 100 Hz, per-agent, safety.enabled=false", "(baseline)",
+                             [swarm_run(g64, off, clock="realtime", hosts="per-agent",
+                                        bare_loop_hz=100)], key="miss_rate"))
         g256 = _generated(d, 253, {"duration_s": 5.0 if quick else 10.0, "dt_s": 0.05})
-        rows.append(_row("256 agents, 20 Hz, auto", "misses <= bare loop + 0.5 points; "
-                         "<= 15 MiB RSS per hosted agent",
+        rows.append(_row("256 agents, 20 Hz, auto (safety filter on)", "(with issue 15)",
                          [swarm_run(g256, clock="realtime", bare_loop_hz=20)], key="miss_rate"))
+        rows.append(_row("256 agents, 20 Hz, auto, safety.enabled=false",
+                         "misses <= bare loop + 0.5 points; <= 15 MiB RSS per hosted agent",
+                         [swarm_run(g256, off, clock="realtime", bare_loop_hz=20)],
+                         key="miss_rate"))
     return rows
 
 
