@@ -62,11 +62,14 @@ class FollowerBatch:
 
     ``start_tick`` > 0: the followers (re)join a run in progress there; their first
     trigger check is then an initial broadcast, like t = 0's. ``epoch_ns`` is added to
-    every stamp (realtime: the run's wall-clock epoch).
+    every stamp (realtime: the run's wall-clock epoch); ``wall_speed``: on the wall clock,
+    its speed-up (the filter ages the poses heard from elsewhere by the wall clock:
+    :class:`~agent.guard.HostGuard`).
     """
 
     def __init__(self, sc: Scenario, gains: Mapping[str, Gains], fids: Sequence[str],
-                 epoch_ns: int = 0, start_tick: int = 0) -> None:
+                 epoch_ns: int = 0, start_tick: int = 0,
+                 wall_speed: float | None = None) -> None:
         self.sc, self.epoch_ns, self.start_tick = sc, epoch_ns, start_tick
         self.ids = list(fids)
         self.row = {f: i for i, f in enumerate(self.ids)}
@@ -122,7 +125,7 @@ class FollowerBatch:
         self._last: tuple[int, Arr, Arr, Arr, str, _Used, Arr] | None = None
         self.guard = guard_setup(sc)  # the safety filter's parameters (None: off)
         self._hg = None if self.guard is None else HostGuard(sc, self.guard, self.ids,
-                                                             epoch_ns, start_tick)
+                                                             epoch_ns, start_tick, wall_speed)
         self._records: list[Pose | SafetyAction] = []
 
     def _edge_set(self, g: str) -> _Edges:
@@ -313,7 +316,7 @@ class FollowerBatch:
 
     def hear_pose(self, p: Pose) -> None:
         """A pose of a follower hosted elsewhere (lockstep: of the pose period the next
-        periods use); one older than that held is ignored."""
+        periods use; realtime: the newest heard); one older than that held is ignored."""
         i = self.row.get(p.agent_id)
         if self._hg is not None and (i is None or not self.active[i]):
             self._hg.hear(p)

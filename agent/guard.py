@@ -262,12 +262,17 @@ class HostGuard:
     one table in the scenario's order, the hosted followers' rows made here, the others'
     heard. With every follower hosted and known it makes the engine's one call
     (:func:`filter_swarm`); else each follower's :func:`~agent.safety.filter_command` as
-    its :class:`Guard` alone would (the same bits). Not thread-safe: its batch's loop."""
+    its :class:`Guard` alone would (the same bits). ``wall_speed``: on the wall clock (the
+    realtime clock's speed-up), the hosted followers' poses are stamped at their period's
+    wall time, ``epoch + k dt / speed``, and a pose heard from elsewhere is aged by the wall
+    clock, ``(now − stamp) · speed``, as a vehicle follower's :class:`Guard` ages it; the
+    hosted followers' own are exact and aged by whole periods, as in lockstep. None: every
+    pose by whole periods (lockstep). Not thread-safe: its batch's loop."""
 
     def __init__(self, sc: Scenario, setup: GuardSetup, ids: list[str], epoch_ns: int = 0,
-                 start_tick: int = 0) -> None:
+                 start_tick: int = 0, wall_speed: float | None = None) -> None:
         self.sc, self.setup, self.ids = sc, setup, ids
-        self.epoch_ns, self.start_tick = epoch_ns, start_tick
+        self.epoch_ns, self.start_tick, self.wall_speed = epoch_ns, start_tick, wall_speed
         specs = {f.id: f for f in sc.followers}
         self.m = [specs[f].B.shape[1] for f in ids]
         p, n, d, m_max = len(ids), sc.n, len(sc.position), max(self.m, default=1)
@@ -285,6 +290,10 @@ class HostGuard:
         N = len(sc.follower_ids)
         self.everyone = p == N  # no follower elsewhere
         self.tick: NDArray[np.int64] = np.zeros(N, dtype=np.int64)
+        self.stamp: NDArray[np.int64] = np.zeros(N, dtype=np.int64)  # of each newest pose
+        #: the table's rows of followers elsewhere (aged by the wall clock if wall_speed)
+        self.remote = np.ones(N, dtype=bool)
+        self.remote[self.mine] = False
         self.ppos, self.pvel, self.drift = (np.zeros((N, d)) for _ in range(3))
         self.pgram: Arr = np.zeros((N, d, d))
         self.known = np.zeros(N, dtype=bool)
@@ -309,10 +318,17 @@ class HostGuard:
         self.drift[r], self.pgram[r], self.said[r] = pdrift[live], self.gram[live], True
         self.known[r] = True
         self.known[self.mine[active & ~live]] = False
-        ts = self.epoch_ns + stamp_ns(k, self.sc.dt_s)
+        ts = self._stamp(k)
+        self.stamp[r] = ts
         return [Pose(self.ids[i], k, ts, tuple(ppos[i].tolist()), tuple(pvel[i].tolist()),
                      tuple(self.gram[i].ravel().tolist()), tuple(pdrift[i].tolist()))
                 for i in np.flatnonzero(live).tolist()]
+
+    def _stamp(self, k: int) -> int:
+        """Period k's wall time (wall clock), or its time in the run (lockstep)."""
+        if self.wall_speed is None:
+            return self.epoch_ns + stamp_ns(k, self.sc.dt_s)
+        return self.epoch_ns + round(k * self.sc.dt_s * 1e9 / self.wall_speed)
 
     def hear(self, p: Pose) -> None:
         """A pose of a follower hosted elsewhere (an older one than that held: ignored)."""
@@ -321,6 +337,7 @@ class HostGuard:
             return
         d = len(self.pos)
         self.tick[r], self.ppos[r], self.pvel[r] = p.tick, p.position, p.velocity
+        self.stamp[r] = p.stamp_ns
         self.said[r] = len(p.reach) == d * d, len(p.drift) == d
         if self.said[r, 0]:
             self.pgram[r] = np.reshape(p.reach, (d, d))
@@ -368,6 +385,10 @@ class HostGuard:
             nb, n = Neighbours.none(d), len(sel)
             if n:
                 age = np.maximum(0, k - self.tick[sel]) * self.sc.dt_s
+                if self.wall_speed is not None and self.remote[sel].any():
+                    far = self.remote[sel]  # heard from elsewhere: as old as the wall says
+                    wall = np.maximum(0, time.time_ns() - self.stamp[sel]) * self.wall_speed / 1e9
+                    age = np.where(far, wall, age)
                 gram = np.where(self.said[sel, 0, None, None], self.pgram[sel], self.gram[i])
                 nb = Neighbours(self.ppos[sel], self.pvel[sel], age, np.full(n, g.speed_max_m_s),
                                 np.full(n, g.accel_max_m_s2), np.ones(n, dtype=bool), gram,

@@ -213,8 +213,8 @@ class Host:
         return set(watch)
 
     def keys_of(self, agent: str) -> list[str]:
-        """The keys a process of ``agent``'s own would subscribe to (its neighbours'; in
-        lockstep with the safety filter, a follower also every other follower's poses)."""
+        """The keys a process of ``agent``'s own would subscribe to (its neighbours'; with
+        the safety filter, a follower also every other follower's poses)."""
         sc, lockstep = self.sc, self.clock == "lockstep"
         out = [key(self.swarm, "clock")]
         if agent in self.senders:
@@ -229,6 +229,8 @@ class Host:
             if agent in self.senders and sc.safety.enabled:  # every other's poses
                 others = sorted(set(sc.follower_ids) - {agent})
                 out += [key(self.swarm, kind, f) for kind in ("pose", "ack") for f in others]
+        elif agent in self.senders and sc.safety.enabled:  # realtime: the newest poses
+            out += [key(self.swarm, "pose", f) for f in sorted(set(sc.follower_ids) - {agent})]
         return out
 
     def subscribe(self) -> None:

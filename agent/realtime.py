@@ -240,7 +240,8 @@ def host_realtime(host: Host, plants: dict[str, Plant]) -> None:
     """A host's agents' periods from the clock's start, all from this one loop, then done,
     until the stop: at each period's due time the hosted leaders publish their states,
     the followers hear the newest records that have arrived (older ones propagated to the
-    period by the hold model), check their triggers and advance together (the batch).
+    period by the hold model; the newest pose of every follower elsewhere, for the safety
+    filter), check their triggers and advance together (the batch).
     Each agent's deadline misses are its own (its telemetry's, or a leader's period's,
     work ended more than a period after it was due). ``plants``: the hosted followers'
     plants, entered; no vehicle (:func:`follower_realtime` flies one). Blocks."""
@@ -249,7 +250,8 @@ def host_realtime(host: Host, plants: dict[str, Plant]) -> None:
     if start.phase == "stop":
         return
     epoch, period_ns = start.stamp_ns, round(sc.dt_s * 1e9 / (host.speed or 1.0))
-    batch = host.batch = (FollowerBatch(sc, host.gains, host.followers, epoch_ns=epoch)
+    batch = host.batch = (FollowerBatch(sc, host.gains, host.followers, epoch_ns=epoch,
+                                        wall_speed=host.speed or 1.0)
                           if host.followers else None)
     hp = host.plants = HostPlants(host.followers, plants, sc.n) if host.followers else None
     host.leaders = {ld: LeaderCore(sc, ld, epoch_ns=epoch) for ld in host.leader_ids}
@@ -278,9 +280,13 @@ def host_realtime(host: Host, plants: dict[str, Plant]) -> None:
             fresh = [max(per.values(), key=lambda b: b.seq) for per in inbox.beacons.values()
                      if per]
             states = [per_l[max(per_l)] for per_l in inbox.leaders.values() if per_l]
+            # every follower elsewhere's newest pose, aged by the wall clock (agent.guard)
+            poses = [per_p[max(per_p)] for per_p in inbox.poses.values() if per_p]
         for b in fresh:
             if b.seq != batch.heard_seq(b.agent_id) and b.tick <= k:
                 batch.hear(b, k)
+        for pose in poses:
+            batch.hear_pose(pose)
         for ls in states:
             if ls.tick <= k and ls.tick != batch.leader_tick(ls.agent_id):
                 batch.hear_leader(ls)
