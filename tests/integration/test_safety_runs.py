@@ -1,6 +1,7 @@
 """The safety filter in runs (docs/safety.md): the paper's scenario kept apart and
-contained through ``corral sim``, two followers swapping places head on, and the quad
-swarm with every vehicle at one altitude flown through the MAVLink bridge."""
+contained through ``corral sim``, two followers swapping places head on (in process, and
+on the realtime clock each on a host of its own), and the quad swarm with every vehicle at
+one altitude flown through the MAVLink bridge."""
 
 from __future__ import annotations
 
@@ -87,6 +88,78 @@ def test_head_on_swap_passes_at_d_safe(tmp_path: Path) -> None:
     assert max(v["final"] for v in s["hull_distance_x"].values()) < 0.05
     off = _sim(tmp_path, "swap-off", path, "safety.enabled=false")
     assert off["min_pairwise_distance"] < 0.05
+
+
+# the head-on swap with a [vehicle] table: velocity commands of at most 3 m/s an axis, so
+# a neighbour is never faster than speed_max_m_s (its hypot, 4.24 m/s), and d_safe 2 m
+SWAP_LIMITED = '''
+name = "swap-limited"
+dt_s = 0.05
+duration_s = 20.0
+position = [0, 1]
+[exosystem]
+S = [[0, 0], [0, 0]]
+[leaders.LA]
+v0 = [8.0, 0.0]
+[leaders.LB]
+v0 = [-8.0, 0.0]
+[followers.F1]
+A = [[0, 0], [0, 0]]
+B = [[1, 0], [0, 1]]
+K1 = [[-1, 0], [0, -1]]
+x0 = [-8.0, 0.0]
+[followers.F2]
+A = [[0, 0], [0, 0]]
+B = [[1, 0], [0, 1]]
+K1 = [[-1, 0], [0, -1]]
+x0 = [8.0, 0.1]
+[topology.graphs]
+G = ["LA->F1", "LB->F2"]
+[vehicle]
+state = ["north", "east"]
+input = ["v_north", "v_east"]
+frame = "local"
+'''
+
+
+def _realtime_per_agent(tmp_path: Path, name: str, *overrides: str) -> dict[str, Any]:
+    """The limited swap on the realtime clock at 4x, a process per agent: each follower's
+    only neighbour is on another host."""
+    path = tmp_path / "swap-limited.toml"
+    path.write_text(SWAP_LIMITED)
+    out = tmp_path / name
+    argv = ["swarm", str(path), "--clock", "realtime", "--hosts", "per-agent", "--speed", "4",
+            "--out", str(out), "--quiet"]
+    for o in overrides:
+        argv += ["--set", o]
+    assert main(argv) == 0
+    s: dict[str, Any] = json.loads((out / "summary.json").read_text())
+    assert s["clock"] == "realtime"
+    return s
+
+
+@pytest.mark.slow
+def test_realtime_hosts_filter_against_followers_on_other_hosts(tmp_path: Path) -> None:
+    """Two followers on different hosts swap places head on, on the wall clock: each host
+    hears the other's poses and filters against them aged by the wall clock, so they pass
+    at >= d_safe and arrive. No tolerance beyond rounding: at the period boundaries the
+    summary measures, a pose's wall age is at least the periods since it (a host runs
+    period k no earlier than it is due), so its disc holds the neighbour wherever speed_max
+    lets it be; a brake (zero velocity) keeps a follower's half of the pair's condition."""
+    s = _realtime_per_agent(tmp_path, "rt")
+    print(f"realtime, per agent: min pairwise {s['min_pairwise_distance']:.4f} m, braked "
+          f"{s['safety_infeasible']}, deadline misses {s['deadline_misses']}")
+    assert s["d_safe_m"] == 2.0
+    assert s["min_pairwise_distance"] >= 2.0 - 1e-3
+    assert max(v["final"] for v in s["hull_distance_x"].values()) < 0.05
+
+
+@pytest.mark.slow
+def test_realtime_hosts_without_the_filter_collide(tmp_path: Path) -> None:
+    """The same run with the filter off: they pass well within d_safe (so the test above
+    measures the filter against the other host's follower, not a lucky path)."""
+    s = _realtime_per_agent(tmp_path, "rt-off", "safety.enabled=false")
+    assert s["min_pairwise_distance"] < 1.0
 
 
 QUAD = ROOT / "scenarios" / "quad-swarm.toml"
