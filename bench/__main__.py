@@ -234,26 +234,27 @@ def bench_realtime_capacity(quick: bool, baseline: Path | None = None) -> list[d
 
     rows = [{"figure": "bare sleep loop alone, 100 Hz", "target": "(the floor)",
              **bare_loop(3.0 if quick else 10.0)}]
+    off = ["safety.enabled=false"]  # as issue 13 measured them, before the filter
+
+    def realtime(figure: str, target: str, scenario: Path, hz: int, overrides: list[str],
+                 hosts: str = "auto") -> None:
+        rows.append(_row(figure, target, [swarm_run(scenario, overrides, clock="realtime",
+                                                    hosts=hosts, bare_loop_hz=hz)],
+                         key="miss_rate"))
+
     with tempfile.TemporaryDirectory() as d:
         g64 = _generated(d, 61, {"duration_s": 3.0 if quick else 5.0})
-        off = ["safety.enabled=false"]  # as issue 13 measured them, before the filter
-        rows.append(_row("64 agents, 100 Hz, auto (safety filter on)", "(with issue 15)",
-                         [swarm_run(g64, clock="realtime", bare_loop_hz=100)], key="miss_rate"))
-        rows.append(_row("64 agents, 100 Hz, auto, safety.enabled=false",
-                         "misses <= bare loop + 0.5 points",
-                         [swarm_run(g64, off, clock="realtime", bare_loop_hz=100)],
-                         key="miss_rate"))
+        realtime("64 agents, 100 Hz, auto (safety filter on)", "(with issue 15)", g64, 100, [])
+        realtime("64 agents, 100 Hz, auto, safety.enabled=false",
+                 "misses <= bare loop + 0.5 points", g64, 100, off)
         if not quick:
-            rows.append(_row("64 agents, 100 Hz, per-agent, safety.enabled=false", "(baseline)",
-                             [swarm_run(g64, off, clock="realtime", hosts="per-agent",
-                                        bare_loop_hz=100)], key="miss_rate"))
+            realtime("64 agents, 100 Hz, per-agent, safety.enabled=false", "(baseline)", g64,
+                     100, off, hosts="per-agent")
         g256 = _generated(d, 253, {"duration_s": 5.0 if quick else 10.0, "dt_s": 0.05})
-        rows.append(_row("256 agents, 20 Hz, auto (safety filter on)", "(with issue 15)",
-                         [swarm_run(g256, clock="realtime", bare_loop_hz=20)], key="miss_rate"))
-        rows.append(_row("256 agents, 20 Hz, auto, safety.enabled=false",
-                         "misses <= bare loop + 0.5 points; <= 15 MiB RSS per hosted agent",
-                         [swarm_run(g256, off, clock="realtime", bare_loop_hz=20)],
-                         key="miss_rate"))
+        realtime("256 agents, 20 Hz, auto (safety filter on)", "(with issue 15)", g256, 20, [])
+        realtime("256 agents, 20 Hz, auto, safety.enabled=false",
+                 "misses <= bare loop + 0.5 points; <= 15 MiB RSS per hosted agent", g256, 20,
+                 off)
     return rows
 
 

@@ -378,12 +378,18 @@ def pairwise_distances(series: Series) -> tuple[FloatArray, list[tuple[str, str]
     """(T, pairs) the distance between every two followers in the plane of ``position``
     at each recorded period, with the pairs (NaN once one has left)."""
     pos = series.positions("x")
-    p = pos.shape[1]
-    ii, jj = np.triu_indices(p, k=1)
+    ii, jj = np.triu_indices(pos.shape[1], k=1)
     names = [(series.followers[i], series.followers[j]) for i, j in zip(ii, jj, strict=True)]
     if len(pos) == 0:
         return np.zeros((0, len(names))), names
-    return np.linalg.norm(pos[:, ii] - pos[:, jj], axis=2), names
+    return _every_pair(pos), names
+
+
+def _every_pair(pos: FloatArray) -> FloatArray:
+    """(T, pairs) the distance between every two of ``pos``'s (T, p, d) points a period."""
+    ii, jj = np.triu_indices(pos.shape[1], k=1)
+    out: FloatArray = np.linalg.norm(pos[:, ii] - pos[:, jj], axis=2)
+    return out
 
 
 def nearest_pair(series: Series) -> FloatArray:
@@ -396,8 +402,7 @@ def nearest_pair(series: Series) -> FloatArray:
     if pos.ndim < 3 or pos.shape[1] < 2:
         return out
     if pos.shape[1] <= 32:
-        ii, jj = np.triu_indices(pos.shape[1], k=1)
-        dist = np.linalg.norm(pos[:, ii] - pos[:, jj], axis=2)
+        dist = _every_pair(pos)
         some = np.isfinite(dist).any(axis=1)
         out[some] = np.nanmin(dist[some], axis=1)
         return out

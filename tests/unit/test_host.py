@@ -220,10 +220,9 @@ C = ["L5->F1", "L6->F1", "L7->F1", "F1->F2", "F2->F3", "F3->F4"]
     assert h.flow_watch({"F2", "F4"}) == {"F4"}  # F2 feeds hosted F3; F4 does not
 
 
-def test_the_loop_is_woken_once_what_it_needs_is_in() -> None:
-    inbox = Inbox(Dims(eta=2, position=2), keep=None)
+def _waiting(inbox: Inbox, needs: Needs) -> tuple[threading.Thread, threading.Event]:
+    """A loop waiting on ``inbox`` for ``needs`` (started), and the event it sets once woken."""
     woken = threading.Event()
-    needs = Needs(beacons={("F1", 2)}, progress={"F2": 5})
 
     def loop() -> None:
         with inbox.cond:
@@ -232,6 +231,13 @@ def test_the_loop_is_woken_once_what_it_needs_is_in() -> None:
 
     t = threading.Thread(target=loop)
     t.start()
+    return t, woken
+
+
+def test_the_loop_is_woken_once_what_it_needs_is_in() -> None:
+    inbox = Inbox(Dims(eta=2, position=2), keep=None)
+    needs = Needs(beacons={("F1", 2)}, progress={"F2": 5})
+    t, woken = _waiting(inbox, needs)
     b = Beacon("F1", 2, 3, 30, (1.0, 2.0), (1.0, 2.0), "event")
     inbox.on_message("corral/s/beacon/F1", encode(b))
     assert not woken.wait(0.05)  # F2's progress still missing
@@ -244,17 +250,9 @@ def test_the_loop_is_woken_once_what_it_needs_is_in() -> None:
 
 def test_a_pose_strikes_its_need_off_and_goes_once_used() -> None:
     inbox = Inbox(Dims(eta=2, position=2), keep=None)
-    woken = threading.Event()
     needs = Needs(poses={("F2", 4)})
     assert needs.describe() == "pose 4 of F2"
-
-    def loop() -> None:
-        with inbox.cond:
-            inbox.wait_needs(needs, 10.0)
-        woken.set()
-
-    t = threading.Thread(target=loop)
-    t.start()
+    t, woken = _waiting(inbox, needs)
     for tick in (6, 4):  # one ahead comes first
         pose = Pose("F2", tick, 10 * tick, (1.0, 2.0), (0.0, 0.5), (1.0, 0.0, 0.0, 1.0))
         inbox.on_message("corral/s/pose/F2", encode(pose))
